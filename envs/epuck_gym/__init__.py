@@ -1,0 +1,28 @@
+"""PyBullet e-puck navigation environments (Gymnasium).
+
+Importing this package registers ``EpuckProximity-v0`` and ``EpuckCamera-v0``; nothing else
+happens at import (no PyBullet client is started until an environment is made).
+"""
+
+from gymnasium.envs.registration import register
+
+from epuck_gym.controller import BraitenbergController
+from epuck_gym.envs.core import EpuckEnv
+
+__all__ = ["BraitenbergController", "EpuckEnv"]
+__version__ = "0.1.0"
+
+MAX_EPISODE_STEPS = 500  # the paper's episode length (truncation, never termination)
+
+register(
+    id="EpuckProximity-v0",
+    entry_point="epuck_gym.envs.core:EpuckEnv",
+    max_episode_steps=MAX_EPISODE_STEPS,
+    kwargs={"obs_mode": "proximity"},
+)
+register(
+    id="EpuckCamera-v0",
+    entry_point="epuck_gym.envs.core:EpuckEnv",
+    max_episode_steps=MAX_EPISODE_STEPS,
+    kwargs={"obs_mode": "camera"},
+)

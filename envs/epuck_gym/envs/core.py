@@ -19,6 +19,7 @@ PHYSICS_TIMESTEP = 1.0 / 240.0
 CONTROL_SUBSTEPS = 12  # control period dt = 12 / 240 s = 0.05 s
 DEFAULT_SPEED_INCREMENT = epuck.MAX_WHEEL_SPEED / 4  # four presses from standstill to top speed
 OBS_MODES = ("proximity", "camera")
+_TOPDOWN_HEIGHT = 10.0  # metres above the floor
 
 
 def _positive_int(name: str, value: Any) -> int:
@@ -212,8 +213,13 @@ class EpuckEnv(gym.Env):
         size = self.render_size
         half = self.room.half_size + self.room.wall_thickness + 0.03  # metres shown around the centre
         if self._topdown_projection is None:
-            self._topdown_projection = _orthographic(half, near=0.1, far=3.0)
-        view = self._sim.view_matrix((0.0, 0.0, 2.0), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0))
+            # A far camera with a narrow field of view: nearly orthographic (TinyRenderer
+            # does not take an orthographic matrix), so metres map linearly to pixels.
+            fov = math.degrees(2.0 * math.atan(half / _TOPDOWN_HEIGHT))
+            self._topdown_projection = self._sim.perspective(
+                fov, 1.0, _TOPDOWN_HEIGHT - 0.5, _TOPDOWN_HEIGHT + 0.5
+            )
+        view = self._sim.view_matrix((0.0, 0.0, _TOPDOWN_HEIGHT), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0))
         img = self._sim.camera_image(size, size, view, self._topdown_projection)
         # Draw the rays: red within the penalty distance, orange when they see something, white otherwise.
         x, y, theta = self._last_pose
@@ -230,13 +236,3 @@ class EpuckEnv(gym.Env):
         )
         img[rows, cols] = colour[:, None, :].astype(np.uint8)
         return img
-
-
-def _orthographic(half: float, near: float, far: float) -> tuple[float, ...]:
-    """A column-major OpenGL orthographic projection of the square [-half, half]²."""
-    m = np.zeros((4, 4))
-    m[0, 0] = m[1, 1] = 1.0 / half
-    m[2, 2] = -2.0 / (far - near)
-    m[2, 3] = -(far + near) / (far - near)
-    m[3, 3] = 1.0
-    return tuple(m.T.ravel())

@@ -18,8 +18,8 @@ class PyBullet:
 
     :param timestep: physics time step in seconds (PyBullet's default 1/240 s).
     :param solver_iterations: constraint solver iterations per physics step. PyBullet's default
-        is 50; 10 gives the same trajectories for this small robot (checked by the tests) at
-        about twice the speed.
+        is 50; 5 gives the same driving speed and spin rate for this small robot (checked by the
+        tests) with the physics step about twice as fast.
     """
 
     # Constants other modules need, so that only this module imports pybullet.
@@ -28,7 +28,7 @@ class PyBullet:
     GEOM_SPHERE = p.GEOM_SPHERE
     JOINT_REVOLUTE = p.JOINT_REVOLUTE
 
-    def __init__(self, timestep: float = 1.0 / 240.0, solver_iterations: int = 10) -> None:
+    def __init__(self, timestep: float = 1.0 / 240.0, solver_iterations: int = 5) -> None:
         self.timestep = float(timestep)
         self.client_id: int = p.connect(p.DIRECT)
         if self.client_id < 0:
@@ -150,10 +150,9 @@ class PyBullet:
             step(physicsClientId=cid)
 
     # ------------------------------------------------------------------ sensing
-    def ray_test_batch(self, ray_from: list, ray_to: list) -> np.ndarray:
-        """Hit fractions (1.0 = no hit) of a batch of rays, in one PyBullet call."""
-        hits = p.rayTestBatch(ray_from, ray_to, physicsClientId=self.client_id)
-        return np.fromiter((h[2] for h in hits), dtype=np.float64, count=len(hits))
+    def ray_test_batch(self, ray_from: list, ray_to: list) -> list[float]:
+        """Hit fractions along each ray (1.0 = no hit) of a batch of rays, in one PyBullet call."""
+        return [hit[2] for hit in p.rayTestBatch(ray_from, ray_to, physicsClientId=self.client_id)]
 
     def camera_image(
         self, width: int, height: int, view: Sequence[float], projection: Sequence[float]

@@ -125,7 +125,7 @@ class EpuckEnv(gym.Env):
         self._ray_length = ray_length
         self._left = self._right = 0.0
         self._last_pose = (0.0, 0.0, 0.0)
-        self._last_distances = np.full(len(epuck.SENSOR_ANGLES_DEG), ray_length)
+        self._last_fraction = np.ones(len(epuck.SENSOR_ANGLES_DEG))
         self._topdown_projection: tuple[float, ...] | None = None
 
     # ------------------------------------------------------------------ gymnasium API
@@ -197,16 +197,18 @@ class EpuckEnv(gym.Env):
         return a
 
     def _observe(self, action: int) -> tuple[np.ndarray, float, dict[str, Any]]:
+        # The hot path of step(): few numpy calls on 8 numbers (each costs about a microsecond).
         x, y, theta = self.robot.pose()
         start, end = self.robot.ray_endpoints(x, y, theta)
-        fraction = self._sim.ray_test_batch(start, end)
+        hits = self._sim.ray_test_batch(start, end)  # fractions, 1.0 where a ray hits nothing
+        reward = self.task.reward(action, min(hits) * self._ray_length)
+        fraction = np.array(hits)
         distances = fraction * self._ray_length
-        proximity = (1.0 - fraction).astype(np.float32)
-        reward = self.task.reward(action, distances.min())
+        proximity = np.subtract(1.0, fraction, dtype=np.float32)
         self._last_pose = (x, y, theta)
-        self._last_distances = distances
+        self._last_fraction = fraction
         obs = self.robot.camera(x, y, theta) if self._camera else proximity.copy()
-        info = {"proximity": proximity, "pose": np.array((x, y, theta)), "distances": distances.copy()}
+        info = {"proximity": proximity, "pose": np.array((x, y, theta)), "distances": distances}
         return obs, reward, info
 
     def _render_topdown(self) -> np.ndarray:
@@ -223,14 +225,14 @@ class EpuckEnv(gym.Env):
         img = self._sim.camera_image(size, size, view, self._topdown_projection)
         # Draw the rays: red within the penalty distance, orange when they see something, white otherwise.
         x, y, theta = self._last_pose
-        start, end = self.robot.ray_endpoints(x, y, theta)
-        frac = (self._last_distances / self._ray_length)[:, None, None]
+        start, end = (np.asarray(e) for e in self.robot.ray_endpoints(x, y, theta))
+        frac = self._last_fraction[:, None, None]
         t = np.linspace(0.0, 1.0, 2 * size // 10)[None, :, None]
         pts = start[:, None, :2] + t * frac * (end[:, None, :2] - start[:, None, :2])
         cols = np.clip(((pts[..., 0] + half) / (2 * half) * size).astype(int), 0, size - 1)
         rows = np.clip(((half - pts[..., 1]) / (2 * half) * size).astype(int), 0, size - 1)
         colour = np.where(
-            (self._last_distances < self.task.penalty_distance)[:, None],
+            (self._last_fraction * self._ray_length < self.task.penalty_distance)[:, None],
             np.array([[230, 20, 20]]),
             np.where((frac[:, 0] < 1.0), np.array([[255, 150, 0]]), np.array([[255, 255, 255]])),
         )

@@ -67,7 +67,7 @@ class Epuck:
         # Rays start on the body surface (a ray starting inside a body does not hit it).
         self._ray_r0 = BODY_RADIUS
         self._ray_r1 = BODY_RADIUS + self.ray_length
-        self._ray_z = np.full(len(SENSOR_ANGLES_DEG), SENSOR_HEIGHT)
+        self._sensor_dirs = tuple((math.cos(a), math.sin(a)) for a in self.sensor_angles.tolist())
         # PyBullet takes a vertical field of view.
         aspect = self.camera_width / self.camera_height
         vfov = math.degrees(2.0 * math.atan(math.tan(math.radians(0.5 * self.camera_fov)) / aspect))
@@ -142,19 +142,22 @@ class Epuck:
         (x, y, _), (qx, qy, qz, qw) = self.sim.base_pose(self.body_id)
         return x, y, math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
 
-    def ray_endpoints(self, x: float, y: float, theta: float) -> tuple[np.ndarray, np.ndarray]:
-        """Start and end points (8, 3) of the proximity rays, from the body surface outwards."""
-        ang = self.sensor_angles + theta
-        c, s = np.cos(ang), np.sin(ang)
-        r0, r1 = self._ray_r0, self._ray_r1
-        start = np.stack((x + r0 * c, y + r0 * s, self._ray_z), axis=1)
-        end = np.stack((x + r1 * c, y + r1 * s, self._ray_z), axis=1)
+    def ray_endpoints(self, x: float, y: float, theta: float) -> tuple[list, list]:
+        """Start and end points [(x, y, z)] × 8 of the proximity rays, from the body surface outwards."""
+        # Plain floats: for 8 rays this is several times faster than numpy, and rayTestBatch takes lists.
+        c, s = math.cos(theta), math.sin(theta)
+        r0, r1, z = self._ray_r0, self._ray_r1, SENSOR_HEIGHT
+        start, end = [], []
+        for ca, sa in self._sensor_dirs:
+            dx, dy = ca * c - sa * s, sa * c + ca * s
+            start.append((x + r0 * dx, y + r0 * dy, z))
+            end.append((x + r1 * dx, y + r1 * dy, z))
         return start, end
 
     def distances(self, x: float, y: float, theta: float) -> np.ndarray:
         """Distance (m) from the body surface to the first obstacle along each ray, ≤ ray_length."""
         start, end = self.ray_endpoints(x, y, theta)
-        return self.sim.ray_test_batch(start, end) * self.ray_length
+        return np.array(self.sim.ray_test_batch(start, end)) * self.ray_length
 
     def camera(self, x: float, y: float, theta: float) -> np.ndarray:
         """What the front camera sees: (camera_height, camera_width, 3) uint8."""

@@ -1,0 +1,324 @@
+"""Bootstrapped Dual Policy Iteration (BDPI) as a Stable-Baselines3 off-policy algorithm."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import get_schedule_fn, update_learning_rate
+from torch.nn import functional as F
+
+from sb3_bdpi.bdpi.policies import BDPIPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
+from sb3_bdpi.bdpi.targets import actor_target, critic_target
+
+SelfBDPI = TypeVar("SelfBDPI", bound="BDPI")
+
+
+class BDPI(OffPolicyAlgorithm):
+    """
+    Bootstrapped Dual Policy Iteration (BDPI)
+
+    Paper: https://arxiv.org/abs/1903.04193 (ECML 2019); transfer settings from Plisnier et al.
+    (2019), "Transfer Learning Across Simulated Robots With Different Sensors".
+    One actor and ``n_critics`` off-policy critics, each a pair of Q-functions trained with
+    Aggressive Bootstrapped Clipped DQN; the actor follows the critics' greedy policies with
+    Conservative Policy Iteration. Default hyperparameters are the seed paper's settings for
+    the proximity-sensor robot (16 critics, N_t = 1, alpha = 0.2, lambda = 0.05, 20 epochs,
+    batch 256, buffer 50,000, learning rate 1e-4, one hidden layer of 100 units).
+
+    :param policy: The policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy)
+    :param env: The environment to learn from (if registered in Gym, can be str)
+    :param learning_rate: The critics' optimizer learning rate, it can be a function
+        of the current progress remaining (from 1 to 0)
+    :param actor_learning_rate: The actor's optimizer learning rate (constant or schedule);
+        ``None`` uses ``learning_rate``
+    :param buffer_size: size of the replay buffer, shared by all critics
+    :param learning_starts: how many steps of the model to collect transitions for before learning starts
+        (actions are sampled from the actor from the first step, never uniformly)
+    :param batch_size: Minibatch size of each critic; every critic gets its own minibatch
+    :param gamma: the discount factor (not stated by the paper; 0.99)
+    :param train_freq: Update the model every ``train_freq`` steps. Alternatively pass a tuple of frequency and unit
+        like ``(5, "step")`` or ``(2, "episode")``.
+    :param gradient_steps: How many training epochs (sample, critic and actor updates) to do after each rollout
+        (see ``train_freq``). Set to ``-1`` means to do as many as steps done in the environment during the rollout.
+    :param n_critics: Number of critics N_c, each a pair of Q-functions Q^A and Q^B
+    :param n_critic_iterations: N_t, iterations of (swap Q^A and Q^B, compute the target, fit Q^A)
+        per training epoch
+    :param critic_alpha: alpha of the critic update (Eq. 1), how far the target of the taken action
+        moves towards r + gamma V(s'). Not an optimizer learning rate.
+    :param actor_lambda: lambda of the actor's Conservative Policy Iteration step (Eq. 4), how far the
+        actor moves towards each critic's greedy policy. Not an optimizer learning rate.
+    :param critic_epochs: Gradient steps fitting each Q^A to its target, per iteration
+    :param actor_epochs: Gradient steps fitting the actor to its target, per training epoch
+    :param replay_buffer_class: Replay buffer class to use. If ``None``, it will be automatically selected.
+    :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
+    :param optimize_memory_usage: Enable a memory efficient variant of the replay buffer
+        at a cost of more complexity.
+    :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
+        the reported success rate, mean episode length, and mean reward over
+    :param tensorboard_log: the log location for tensorboard (if None, no logging)
+    :param policy_kwargs: additional arguments to be passed to the policy on creation
+        (``net_arch``, ``activation_fn``, ``features_extractor_class``, ...)
+    :param verbose: Verbosity level: 0 for no output, 1 for info messages (such as device or wrappers used), 2 for
+        debug messages
+    :param seed: Seed for the pseudo random generators
+    :param device: Device (cpu, cuda, ...) on which the code should be run.
+        Setting it to auto, the code will be run on the GPU if possible.
+    :param _init_setup_model: Whether or not to build the network at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": MlpPolicy,
+        "CnnPolicy": CnnPolicy,
+        "MultiInputPolicy": MultiInputPolicy,
+    }
+    policy: BDPIPolicy
+
+    def __init__(
+        self,
+        policy: str | type[BDPIPolicy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 1e-4,
+        actor_learning_rate: float | Schedule | None = None,
+        buffer_size: int = 50_000,
+        learning_starts: int = 256,
+        batch_size: int = 256,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        n_critics: int = 16,
+        n_critic_iterations: int = 1,
+        critic_alpha: float = 0.2,
+        actor_lambda: float = 0.05,
+        critic_epochs: int = 20,
+        actor_epochs: int = 20,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        _check_arguments(
+            buffer_size=buffer_size,
+            batch_size=batch_size,
+            gamma=gamma,
+            n_critics=n_critics,
+            n_critic_iterations=n_critic_iterations,
+            critic_alpha=critic_alpha,
+            actor_lambda=actor_lambda,
+            critic_epochs=critic_epochs,
+            actor_epochs=actor_epochs,
+            policy_kwargs=policy_kwargs,
+        )
+        super().__init__(
+            policy,
+            env,
+            learning_rate,
+            buffer_size,
+            learning_starts,
+            batch_size,
+            tau=1.0,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            action_noise=None,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            policy_kwargs=dict(policy_kwargs or {}),  # a copy: _setup_model adds n_critics to it
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            sde_support=False,
+            supported_action_spaces=None,  # checked below, with a clearer message
+            support_multi_env=True,
+        )
+        if self.action_space is not None and not isinstance(self.action_space, spaces.Discrete):
+            raise ValueError(
+                f"BDPI needs a Discrete action space, got {self.action_space}. "
+                "Box, MultiDiscrete and MultiBinary actions are not supported: BDPI's actor is a "
+                "categorical distribution and its critics take an argmax over actions."
+            )
+        self.actor_learning_rate = actor_learning_rate
+        self.n_critics = n_critics
+        self.n_critic_iterations = n_critic_iterations
+        self.critic_alpha = critic_alpha
+        self.actor_lambda = actor_lambda
+        self.critic_epochs = critic_epochs
+        self.actor_epochs = actor_epochs
+
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        self.policy_kwargs["n_critics"] = self.n_critics
+        super()._setup_model()
+        lr = self.learning_rate if self.actor_learning_rate is None else self.actor_learning_rate
+        self.actor_lr_schedule = get_schedule_fn(lr)
+
+    # ----------------------------------------------------------------------------------------
+    # Acting
+    # ----------------------------------------------------------------------------------------
+    def _sample_action(
+        self,
+        learning_starts: int,
+        action_noise: ActionNoise | None = None,
+        n_envs: int = 1,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        # BDPI's critics are off-policy: actions come from the actor from the very first step,
+        # there is no uniform warm-up and no epsilon.
+        assert self._last_obs is not None, "self._last_obs was not set"
+        obs_tensor, _ = self.policy.obs_to_tensor(self._last_obs)
+        with th.no_grad():
+            probs = self.policy.action_probabilities(obs_tensor)
+        actions = th.multinomial(probs, 1).squeeze(-1).cpu().numpy()
+        return actions, actions
+
+    # ----------------------------------------------------------------------------------------
+    # Learning
+    # ----------------------------------------------------------------------------------------
+    def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.critic_optimizer)
+        update_learning_rate(self.policy.actor_optimizer, self.actor_lr_schedule(self._current_progress_remaining))
+
+        for _ in range(gradient_steps):
+            # Every critic i gets its own minibatch b_i, all drawn from the shared buffer
+            data = self.replay_buffer.sample(self.n_critics * batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            per_critic = (self.n_critics, batch_size, 1)
+            actions = data.actions.long().view(per_critic)
+            rewards = data.rewards.view(per_critic)
+            dones = data.dones.view(per_critic)  # 0 on time-limit truncation: it bootstraps
+
+            critic_loss, q_a = self._train_critics(data.observations, data.next_observations, actions, rewards, dones)
+            actor_loss, entropy = self._train_actor(data.observations, q_a)
+
+        self._n_updates += gradient_steps
+        self.logger.record("train/n_updates", self._n_updates)
+        self.logger.record("train/critic_loss", critic_loss)
+        self.logger.record("train/actor_loss", actor_loss)
+        self.logger.record("train/entropy", entropy)
+        self.logger.record("train/q_mean", q_a.mean().item())
+        self.logger.record("train/actor_learning_rate", self.actor_lr_schedule(self._current_progress_remaining))
+
+    def _train_critics(
+        self,
+        obs: Any,
+        next_obs: Any,
+        actions: th.Tensor,
+        rewards: th.Tensor,
+        dones: th.Tensor,
+    ) -> tuple[float, th.Tensor]:
+        """N_t iterations of: swap Q^A and Q^B, target (Eq. 1-2), fit Q^A for ``critic_epochs``."""
+        critic, optimizer = self.policy.critic, self.policy.critic_optimizer
+        trainable_features = self.policy.critic_features_trainable
+        features = next_features = None
+        for _ in range(self.n_critic_iterations):
+            critic.swap()
+            with th.no_grad():
+                if features is None or trainable_features:
+                    features = self.policy.critic_features(obs)
+                    next_features = self.policy.critic_features(next_obs)
+                q_next = critic.forward_a_b(next_features)  # (2, N_c, B, |A|): Q^A, Q^B on s'
+                target = critic_target(
+                    critic(features), q_next, actions, rewards, dones, self.gamma, self.critic_alpha
+                )
+            for _ in range(self.critic_epochs):
+                q_a = critic(self.policy.critic_features(obs) if trainable_features else features)
+                # Each critic fits its own MSE; summing keeps every critic's gradient its own
+                loss = F.mse_loss(q_a, target, reduction="none").mean(dim=(1, 2)).sum()
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+
+        with th.no_grad():
+            q_a = critic(self.policy.critic_features(obs) if trainable_features else features)
+        return loss.item() / self.n_critics, q_a
+
+    def _train_actor(self, obs: Any, q_a: th.Tensor) -> tuple[float, float]:
+        """CPI towards every critic's greedy policy, each on its own batch (Eq. 4).
+
+        The targets of all critics are computed from the same actor and fitted together,
+        in one regression over the N_c minibatches (the batches are independent draws, so a
+        state rarely appears in two of them).
+        """
+        shape = q_a.shape  # (N_c, B, |A|)
+        with th.no_grad():
+            pi = self.policy.action_probabilities(obs).view(shape)
+            target = actor_target(pi, q_a, self.actor_lambda).view(-1, shape[-1])
+        for _ in range(self.actor_epochs):
+            probs = self.policy.action_probabilities(obs)
+            loss = F.mse_loss(probs, target)
+            self.policy.actor_optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self.policy.actor_optimizer.step()
+        with th.no_grad():
+            entropy = -(probs * th.log(probs.clamp_min(1e-12))).sum(dim=-1).mean().item()
+        return loss.item(), entropy
+
+    def learn(
+        self: SelfBDPI,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "BDPI",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfBDPI:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "actor_lr_schedule"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "policy.actor_optimizer", "policy.critic_optimizer"], []
+
+
+def _check_arguments(**kwargs: Any) -> None:
+    """Reject hyperparameters BDPI cannot run with, saying what is allowed."""
+
+    def positive_int(name: str) -> None:
+        value = kwargs[name]
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+
+    for name in ("buffer_size", "batch_size", "n_critics", "n_critic_iterations", "critic_epochs", "actor_epochs"):
+        positive_int(name)
+    if kwargs["batch_size"] > kwargs["buffer_size"]:
+        raise ValueError(
+            f"batch_size ({kwargs['batch_size']}) is larger than buffer_size ({kwargs['buffer_size']}): "
+            "each critic's minibatch must fit in the replay buffer"
+        )
+    for name in ("critic_alpha", "actor_lambda"):
+        value = kwargs[name]
+        if not 0.0 < float(value) <= 1.0:
+            raise ValueError(f"{name} must be in (0, 1], got {value!r}")
+    if not 0.0 <= float(kwargs["gamma"]) <= 1.0:
+        raise ValueError(f"gamma must be in [0, 1], got {kwargs['gamma']!r}")
+    policy_kwargs = kwargs["policy_kwargs"] or {}
+    if "n_critics" in policy_kwargs and policy_kwargs["n_critics"] != kwargs["n_critics"]:
+        raise ValueError(
+            "Set the number of critics with BDPI(n_critics=...), not policy_kwargs['n_critics'] "
+            f"(got n_critics={kwargs['n_critics']} and policy_kwargs n_critics={policy_kwargs['n_critics']})"
+        )

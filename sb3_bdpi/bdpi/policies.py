@@ -1,0 +1,295 @@
+"""BDPI policies: one softmax actor and an ensemble of N_c critics, each a (Q^A, Q^B) pair."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.torch_layers import (
+    BaseFeaturesExtractor,
+    CombinedExtractor,
+    FlattenExtractor,
+    NatureCNN,
+    create_mlp,
+)
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
+
+from sb3_bdpi.bdpi.ensemble import EnsembleMLP, stacked_forward
+
+
+class Actor(nn.Module):
+    """The policy pi(a|s): features extractor, MLP, softmax."""
+
+    def __init__(
+        self,
+        features_extractor: BaseFeaturesExtractor,
+        n_actions: int,
+        net_arch: list[int],
+        activation_fn: type[nn.Module],
+    ) -> None:
+        super().__init__()
+        self.features_extractor = features_extractor
+        self.logits = nn.Sequential(*create_mlp(features_extractor.features_dim, n_actions, net_arch, activation_fn))
+
+    def forward(self, features: th.Tensor) -> th.Tensor:
+        return th.softmax(self.logits(features), dim=-1)
+
+
+class CriticEnsemble(nn.Module):
+    """N_c critics, each a pair of Q-functions Q^A_i and Q^B_i.
+
+    The two Q-functions of every critic live in two "slots", each slot an :class:`EnsembleMLP`
+    holding one Q-function of every critic. ``a_slot`` says which slot currently plays Q^A;
+    BDPI swaps the roles of all critics at once, so a swap is a flip of that index, and the
+    parameters (with their optimizer state) never move. Only Q^A is ever trained, so the
+    parameters of the B slot receive no gradient and the optimizer leaves them untouched.
+
+    The features extractor is shared by all critics (for MLP inputs it has no parameters).
+    """
+
+    def __init__(
+        self,
+        features_extractor: BaseFeaturesExtractor,
+        n_critics: int,
+        n_actions: int,
+        net_arch: list[int],
+        activation_fn: type[nn.Module],
+    ) -> None:
+        super().__init__()
+        self.n_critics = n_critics
+        self.features_extractor = features_extractor
+        features_dim = features_extractor.features_dim
+        self.slots = nn.ModuleList(
+            EnsembleMLP(n_critics, features_dim, n_actions, net_arch, activation_fn) for _ in range(2)
+        )
+        self.register_buffer("a_slot", th.zeros((), dtype=th.long))
+
+    def swap(self) -> None:
+        """Swap Q^A and Q^B of every critic."""
+        self.a_slot.fill_(1 - int(self.a_slot))
+
+    @property
+    def q_a(self) -> EnsembleMLP:
+        return self.slots[int(self.a_slot)]  # type: ignore[return-value]
+
+    @property
+    def q_b(self) -> EnsembleMLP:
+        return self.slots[1 - int(self.a_slot)]  # type: ignore[return-value]
+
+    def forward(self, features: th.Tensor) -> th.Tensor:
+        """Q^A_i(s, .) of every critic i on its own batch: (N_c, B, F) -> (N_c, B, |A|)."""
+        return self.q_a(features)
+
+    def forward_a_b(self, features: th.Tensor) -> th.Tensor:
+        """Q^A_i(s, .) and Q^B_i(s, .) in one pass: (N_c, B, F) -> (2, N_c, B, |A|), A first."""
+        return stacked_forward(features, [self.q_a, self.q_b])
+
+
+class BDPIPolicy(BasePolicy):
+    """
+    Policy class for BDPI: a softmax actor and ``n_critics`` critics of two Q-functions each.
+
+    :param observation_space: Observation space
+    :param action_space: Action space (Discrete)
+    :param lr_schedule: Learning rate schedule of the critics (the actor's is set by the algorithm)
+    :param net_arch: Hidden layers, a list shared by actor and critics or a dict
+        ``dict(pi=[...], qf=[...])``. Default: one hidden layer of 100 units for both,
+        the seed paper's policy network.
+    :param activation_fn: Activation function (Tanh, as in the reference implementation)
+    :param features_extractor_class: Features extractor to use.
+    :param features_extractor_kwargs: Keyword arguments to pass to the features extractor.
+    :param normalize_images: Whether to normalize images or not, dividing by 255.0 (True by default)
+    :param optimizer_class: The optimizer to use, ``th.optim.Adam`` by default
+    :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer
+    :param n_critics: Number of critics N_c (set by the algorithm from its ``n_critics`` argument)
+    """
+
+    action_space: spaces.Discrete
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
+        lr_schedule: Schedule,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.Tanh,
+        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 16,
+    ) -> None:
+        super().__init__(
+            observation_space,
+            action_space,
+            features_extractor_class,
+            features_extractor_kwargs,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            normalize_images=normalize_images,
+        )
+        if net_arch is None:
+            net_arch = [100]
+        if isinstance(net_arch, dict):
+            unknown = set(net_arch) - {"pi", "qf"}
+            if unknown:
+                raise ValueError(f"net_arch keys must be 'pi' and 'qf', got unknown keys {sorted(unknown)}")
+            actor_arch, critic_arch = list(net_arch.get("pi", [100])), list(net_arch.get("qf", [100]))
+        else:
+            actor_arch = critic_arch = list(net_arch)
+        self.net_arch = net_arch
+        self.actor_arch, self.critic_arch = actor_arch, critic_arch
+        self.activation_fn = activation_fn
+        self.n_critics = n_critics
+        self._build(lr_schedule)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        n_actions = int(self.action_space.n)
+        self.actor = Actor(self.make_features_extractor(), n_actions, self.actor_arch, self.activation_fn)
+        self.critic = CriticEnsemble(
+            self.make_features_extractor(), self.n_critics, n_actions, self.critic_arch, self.activation_fn
+        )
+        # The algorithm updates both learning rates before every training step
+        self.actor_optimizer = self.optimizer_class(
+            self.actor.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+        )
+        self.critic_optimizer = self.optimizer_class(
+            self.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+        )
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            dict(
+                net_arch=self.net_arch,
+                activation_fn=self.activation_fn,
+                features_extractor_class=self.features_extractor_class,
+                features_extractor_kwargs=self.features_extractor_kwargs,
+                normalize_images=self.normalize_images,
+                optimizer_class=self.optimizer_class,
+                optimizer_kwargs=self.optimizer_kwargs,
+                n_critics=self.n_critics,
+                lr_schedule=self._dummy_schedule,
+            )
+        )
+        return data
+
+    @property
+    def critic_features_trainable(self) -> bool:
+        """False when the critics' features extractor has no parameters (e.g. Flatten)."""
+        return any(p.requires_grad for p in self.critic.features_extractor.parameters())
+
+    def action_probabilities(self, obs: PyTorchObs) -> th.Tensor:
+        """pi(.|s) for a batch of observations: (n, |A|)."""
+        return self.actor(self.extract_features(obs, self.actor.features_extractor))
+
+    def critic_features(self, obs: PyTorchObs) -> th.Tensor:
+        """Features of the critics' shared extractor, reshaped to one batch per critic: (N_c, B, F)."""
+        features = self.extract_features(obs, self.critic.features_extractor)
+        return features.view(self.n_critics, -1, features.shape[-1])
+
+    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        return self._predict(obs, deterministic=deterministic)
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        probs = self.action_probabilities(observation)
+        if deterministic:
+            return probs.argmax(dim=-1)
+        return th.multinomial(probs, 1).squeeze(-1)
+
+
+MlpPolicy = BDPIPolicy
+
+
+class CnnPolicy(BDPIPolicy):
+    """BDPI policy for image observations (NatureCNN features extractor by default).
+
+    :param observation_space: Observation space
+    :param action_space: Action space
+    :param lr_schedule: Learning rate schedule of the critics
+    :param net_arch: Hidden layers after the features extractor (see :class:`BDPIPolicy`)
+    :param activation_fn: Activation function
+    :param features_extractor_class: Features extractor to use.
+    :param features_extractor_kwargs: Keyword arguments to pass to the features extractor.
+    :param normalize_images: Whether to normalize images or not, dividing by 255.0 (True by default)
+    :param optimizer_class: The optimizer to use, ``th.optim.Adam`` by default
+    :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer
+    :param n_critics: Number of critics N_c
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
+        lr_schedule: Schedule,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.Tanh,
+        features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 16,
+    ) -> None:
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch,
+            activation_fn,
+            features_extractor_class,
+            features_extractor_kwargs,
+            normalize_images,
+            optimizer_class,
+            optimizer_kwargs,
+            n_critics,
+        )
+
+
+class MultiInputPolicy(BDPIPolicy):
+    """BDPI policy for Dict observations (CombinedExtractor by default).
+
+    :param observation_space: Observation space (Dict)
+    :param action_space: Action space
+    :param lr_schedule: Learning rate schedule of the critics
+    :param net_arch: Hidden layers after the features extractor (see :class:`BDPIPolicy`)
+    :param activation_fn: Activation function
+    :param features_extractor_class: Features extractor to use.
+    :param features_extractor_kwargs: Keyword arguments to pass to the features extractor.
+    :param normalize_images: Whether to normalize images or not, dividing by 255.0 (True by default)
+    :param optimizer_class: The optimizer to use, ``th.optim.Adam`` by default
+    :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer
+    :param n_critics: Number of critics N_c
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Dict,
+        action_space: spaces.Discrete,
+        lr_schedule: Schedule,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.Tanh,
+        features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 16,
+    ) -> None:
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch,
+            activation_fn,
+            features_extractor_class,
+            features_extractor_kwargs,
+            normalize_images,
+            optimizer_class,
+            optimizer_kwargs,
+            n_critics,
+        )

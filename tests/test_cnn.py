@@ -1,0 +1,38 @@
+import numpy as np
+import pytest
+from stable_baselines3.common.envs import FakeImageEnv
+from stable_baselines3.common.vec_env import VecTransposeImage
+
+from sb3_bdpi import BDPI
+from tests.conftest import TINY
+
+KWARGS = {**TINY, "policy_kwargs": dict(net_arch=[8], features_extractor_kwargs=dict(features_dim=16))}
+
+
+@pytest.mark.parametrize("channel_last", [True, False])
+def test_cnn_auto_wrapping(channel_last):
+    env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=3, channel_first=not channel_last)
+    model = BDPI("CnnPolicy", env, seed=0, **KWARGS)
+    assert isinstance(model.get_env(), VecTransposeImage) == channel_last
+    model.learn(40)
+    obs = env.observation_space.sample()
+    action, _ = model.predict(obs, deterministic=True)
+    assert env.action_space.contains(int(action))
+
+
+def test_images_are_normalised_and_stored_as_uint8():
+    env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=1)
+    model = BDPI("CnnPolicy", env, seed=0, **KWARGS).learn(30)
+    assert model.replay_buffer.observations.dtype == np.uint8
+    assert model.policy.normalize_images
+
+
+def test_cnn_critics_share_one_trained_encoder():
+    env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=1)
+    model = BDPI("CnnPolicy", env, seed=0, **KWARGS)
+    encoder = model.policy.critic.features_extractor
+    before = [p.clone() for p in encoder.parameters()]
+    model.learn(40)
+    assert model.policy.critic_features_trainable
+    assert any(not (b == a).all() for b, a in zip(before, encoder.parameters()))
+    assert encoder is not model.policy.actor.features_extractor

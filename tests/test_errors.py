@@ -1,0 +1,51 @@
+import gymnasium as gym
+import pytest
+from stable_baselines3.common.envs import IdentityEnv, IdentityEnvBox, IdentityEnvMultiBinary, IdentityEnvMultiDiscrete
+
+from sb3_bdpi import BDPI
+
+
+@pytest.mark.parametrize("env", [IdentityEnvBox(), IdentityEnvMultiDiscrete(2), IdentityEnvMultiBinary(2)])
+def test_non_discrete_actions_are_rejected(env):
+    with pytest.raises(ValueError, match="Discrete action space"):
+        BDPI("MlpPolicy", env)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(n_critics=0), "n_critics must be an integer >= 1"),
+        (dict(n_critics=2.5), "n_critics must be an integer >= 1"),
+        (dict(critic_epochs=0), "critic_epochs must be an integer >= 1"),
+        (dict(actor_epochs=-1), "actor_epochs must be an integer >= 1"),
+        (dict(n_critic_iterations=0), "n_critic_iterations must be an integer >= 1"),
+        (dict(batch_size=0), "batch_size must be an integer >= 1"),
+        (dict(batch_size=512, buffer_size=100), r"batch_size \(512\) is larger than buffer_size \(100\)"),
+        (dict(critic_alpha=0.0), r"critic_alpha must be in \(0, 1\]"),
+        (dict(critic_alpha=1.5), r"critic_alpha must be in \(0, 1\]"),
+        (dict(actor_lambda=-0.1), r"actor_lambda must be in \(0, 1\]"),
+        (dict(gamma=1.2), r"gamma must be in \[0, 1\]"),
+        (dict(n_critics=4, policy_kwargs=dict(n_critics=8)), r"BDPI\(n_critics=...\)"),
+        (dict(policy_kwargs=dict(net_arch=dict(pi=[8], vf=[8]))), "net_arch keys must be 'pi' and 'qf'"),
+    ],
+)
+def test_bad_hyperparameters(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        BDPI("MlpPolicy", IdentityEnv(2), **kwargs)
+
+
+def test_unknown_policy_name():
+    with pytest.raises(ValueError, match="unknown"):
+        BDPI("TransformerPolicy", IdentityEnv(2))
+
+
+def test_dict_obs_needs_multi_input_policy():
+    from stable_baselines3.common.envs import SimpleMultiObsEnv
+
+    with pytest.raises(ValueError, match="MultiInputPolicy"):
+        BDPI("MlpPolicy", SimpleMultiObsEnv())
+
+
+def test_unknown_env_id():
+    with pytest.raises(gym.error.Error):
+        BDPI("MlpPolicy", "NoSuchEnv-v0")

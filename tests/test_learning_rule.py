@@ -1,0 +1,203 @@
+"""The learning rule on tiny hand-made batches, against numbers computed by hand."""
+
+import copy
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.envs import IdentityEnv
+
+from sb3_bdpi import BDPI
+from sb3_bdpi.bdpi.targets import actor_target, critic_target, greedy, policy_shaping
+from tests.conftest import TINY
+
+# One critic, two transitions, two actions
+Q_A = th.tensor([[[1.0, 2.0], [3.0, 0.0]]])
+Q_NEXT_A = th.tensor([[[0.5, 4.0], [2.0, 1.0]]])
+Q_NEXT_B = th.tensor([[[10.0, 3.0], [1.5, 5.0]]])
+ACTIONS = th.tensor([[[0], [1]]])
+REWARDS = th.tensor([[[1.0], [2.0]]])
+
+
+def _target(dones):
+    q_next = th.stack([Q_NEXT_A, Q_NEXT_B])
+    return critic_target(Q_A, q_next, ACTIONS, REWARDS, th.tensor(dones), gamma=0.9, alpha=0.5)
+
+
+def test_critic_target_blends_taken_action_with_clipped_double_bootstrap():
+    target = _target([[[0.0], [0.0]]])
+    # s0: a* = argmax Q^A(s') = 1 (4.0); V = min(Q^A=4, Q^B=3) = 3; r + gV = 1 + 0.9*3 = 3.7
+    #     Q(s0, 0) = 1 + 0.5 (3.7 - 1) = 2.35; action 1 not taken keeps 2.0
+    # s1: a* = 0 (2.0 > 1.0); V = min(2, 1.5) = 1.5; r + gV = 2 + 1.35 = 3.35
+    #     Q(s1, 1) = 0 + 0.5 (3.35 - 0) = 1.675; action 0 keeps 3.0
+    np.testing.assert_allclose(target.numpy(), [[[2.35, 2.0], [3.0, 1.675]]], rtol=1e-6)
+
+
+def test_terminal_transition_does_not_bootstrap():
+    target = _target([[[0.0], [1.0]]])
+    # s1 terminal: r + gV = 2, so Q(s1, 1) = 0 + 0.5 * 2 = 1
+    np.testing.assert_allclose(target.numpy(), [[[2.35, 2.0], [3.0, 1.0]]], rtol=1e-6)
+
+
+def test_greedy_is_one_hot_argmax():
+    np.testing.assert_array_equal(greedy(th.tensor([[1.0, 3.0, 2.0]])).numpy(), [[0, 1, 0]])
+
+
+def test_actor_cpi_target():
+    pi = th.tensor([[[0.5, 0.5]]])
+    q = th.tensor([[[1.0, 3.0]]])
+    # (1 - 0.05) * [0.5, 0.5] + 0.05 * [0, 1]
+    np.testing.assert_allclose(actor_target(pi, q, 0.05).numpy(), [[[0.475, 0.525]]], rtol=1e-6)
+
+
+def test_actor_target_with_learning_time_advice():
+    pi = th.tensor([[[0.5, 0.5]]])
+    q = th.tensor([[[1.0, 3.0]]])
+    advice = th.tensor([[[0.9, 0.1]]])
+    # C = 0.05, B = 0.95 * 0.5 = 0.475, A = 0.475; shaped = [0.45, 0.05] / 0.5 = [0.9, 0.1]
+    # 0.475 [0.5, 0.5] + 0.475 [0.9, 0.1] + 0.05 [0, 1] = [0.665, 0.335]
+    target = actor_target(pi, q, 0.05, advice=advice, learning_advice=0.5)
+    np.testing.assert_allclose(target.numpy(), [[[0.665, 0.335]]], rtol=1e-6)
+    # tl = 0 is plain BDPI
+    np.testing.assert_allclose(actor_target(pi, q, 0.05, advice, 0.0).numpy(), [[[0.475, 0.525]]], rtol=1e-6)
+
+
+def test_policy_shaping_and_disjoint_support():
+    pi = th.tensor([[0.2, 0.8, 0.0], [0.5, 0.5, 0.0]])
+    advice = th.tensor([[0.5, 0.5, 0.0], [0.0, 0.0, 1.0]])
+    shaped = policy_shaping(pi, advice)
+    np.testing.assert_allclose(shaped[0].numpy(), [0.2, 0.8, 0.0], rtol=1e-6)  # (0.1, 0.4) / 0.5
+    # zero dot product: no information in the product, the learner's own policy is kept
+    np.testing.assert_allclose(shaped[1].numpy(), [0.5, 0.5, 0.0])
+    assert th.isfinite(shaped).all()
+
+
+def _model(**kwargs):
+    model = BDPI("MlpPolicy", IdentityEnv(2), seed=0, **{**TINY, **kwargs})
+    model.learn(40)
+    return model
+
+
+def _slot_params(model):
+    return [[p.detach().clone() for p in slot.parameters()] for slot in model.policy.critic.slots]
+
+
+def _train_critics_once(model):
+    data = model.replay_buffer.sample(model.n_critics * model.batch_size)
+    shape = (model.n_critics, model.batch_size, 1)
+    return model._train_critics(
+        data.observations, data.next_observations, data.actions.long().view(shape),
+        data.rewards.view(shape), data.dones.view(shape),
+    )
+
+
+def test_swap_exchanges_roles_of_every_critic():
+    critic = _model().policy.critic
+    features = th.randn(critic.n_critics, 5, 2)
+    before_a, before_b = critic(features).detach(), critic.forward_a_b(features)[1].detach()
+    critic.swap()
+    th.testing.assert_close(critic(features), before_b)
+    th.testing.assert_close(critic.forward_a_b(features)[1], before_a)
+
+
+@pytest.mark.parametrize("n_iterations", [1, 2, 3])
+def test_each_iteration_swaps_then_trains_only_q_a(n_iterations):
+    model = _model(n_critic_iterations=n_iterations)
+    start_slot = int(model.policy.critic.a_slot)
+    before = _slot_params(model)
+    _train_critics_once(model)
+    after = _slot_params(model)
+    trained = {(start_slot + 1 + i) % 2 for i in range(n_iterations)}
+    for slot in range(2):
+        changed = any(not th.equal(b, a) for b, a in zip(before[slot], after[slot]))
+        assert changed == (slot in trained), f"slot {slot}"
+    assert int(model.policy.critic.a_slot) == (start_slot + n_iterations) % 2
+
+
+def test_critics_are_independent():
+    """Every critic has its own minibatch and its own gradient: its update matches training it alone."""
+    model = _model(n_critics=2, critic_epochs=3)
+    critic = model.policy.critic
+    features = th.randn(2, 8, 2)
+    target = th.randn(2, 8, 2)
+    saved = {k: v.clone() for k, v in critic.state_dict().items()}
+    opt_state = copy.deepcopy(model.policy.critic_optimizer.state_dict())
+
+    def fit(target):
+        for _ in range(3):
+            loss = ((critic(features) - target) ** 2).mean(dim=(1, 2)).sum()
+            model.policy.critic_optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            model.policy.critic_optimizer.step()
+        return critic(features).detach()
+
+    both = fit(target)
+    critic.load_state_dict(saved)
+    model.policy.critic_optimizer.load_state_dict(opt_state)
+    other = target.clone()
+    other[1] += 100.0  # a very different target for critic 1 only
+    changed = fit(other)
+    th.testing.assert_close(changed[0], both[0])  # critic 0 does not see critic 1's target
+    assert not th.allclose(changed[1], both[1])
+
+
+def test_critic_fit_moves_q_a_towards_target():
+    # continuous, all-distinct states, so that every target can be fitted
+    model = BDPI("MlpPolicy", "CartPole-v1", seed=0, **{**TINY, "critic_epochs": 300, "learning_rate": 1e-2})
+    model.learn(60)
+    data = model.replay_buffer.sample(model.n_critics * model.batch_size)
+    shape = (model.n_critics, model.batch_size, 1)
+    args = (data.actions.long().view(shape), data.rewards.view(shape), data.dones.view(shape))
+    critic = model.policy.critic
+    critic.swap()  # _train_critics swaps first: compute the target for that Q^A
+    with th.no_grad():
+        f, nf = model.policy.critic_features(data.observations), model.policy.critic_features(data.next_observations)
+        target = critic_target(critic(f), critic.forward_a_b(nf), *args, model.gamma, model.critic_alpha)
+        error_before = ((critic(f) - target) ** 2).mean()
+    critic.swap()
+    model._train_critics(data.observations, data.next_observations, *args)
+    with th.no_grad():
+        error_after = ((critic(f) - target) ** 2).mean()
+    assert error_after < 0.05 * error_before
+
+
+def test_actor_fit_reaches_cpi_target():
+    model = _model(actor_epochs=300, actor_learning_rate=1e-2)
+    obs = th.tensor([0, 1]).repeat(model.n_critics * 4)  # both states, in every critic's batch
+    q = th.tensor([[0.0, 1.0], [1.0, 0.0]]).repeat(model.n_critics * 4, 1).view(model.n_critics, 8, 2)
+    with th.no_grad():
+        pi = model.policy.action_probabilities(obs).view(q.shape)
+    model._train_actor(obs, q)
+    with th.no_grad():
+        new_pi = model.policy.action_probabilities(obs).view(q.shape)
+    th.testing.assert_close(new_pi, actor_target(pi, q, model.actor_lambda), atol=2e-3, rtol=0)
+
+
+def test_time_limit_truncation_bootstraps_termination_does_not():
+    import gymnasium as gym
+
+    class Walk(gym.Env):
+        """Terminates when action 1 is taken at state 2, else truncated by TimeLimit."""
+
+        observation_space = gym.spaces.Discrete(3)
+        action_space = gym.spaces.Discrete(2)
+
+        def reset(self, seed=None, options=None):
+            super().reset(seed=seed)
+            self.s = 0
+            return self.s, {}
+
+        def step(self, action):
+            terminated = self.s == 2 and action == 1
+            self.s = min(self.s + 1, 2)
+            return self.s, 0.0, bool(terminated), False, {}
+
+    env = gym.wrappers.TimeLimit(Walk(), max_episode_steps=4)
+    model = BDPI("MlpPolicy", env, seed=0, **TINY).learn(150)
+    buffer = model.replay_buffer
+    n = buffer.pos if not buffer.full else buffer.buffer_size
+    dones, timeouts = buffer.dones[:n, 0], buffer.timeouts[:n, 0]
+    assert timeouts.sum() > 0 and (dones * (1 - timeouts)).sum() > 0
+    sample = buffer._get_samples(np.arange(n))
+    # what the critic target sees: 1 only for real terminations
+    np.testing.assert_array_equal(sample.dones.numpy()[:, 0], dones * (1 - timeouts))

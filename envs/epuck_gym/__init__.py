@@ -8,8 +8,9 @@ from gymnasium.envs.registration import register
 
 from epuck_gym.controller import BraitenbergController
 from epuck_gym.envs.core import EpuckEnv
+from epuck_gym.envs.task import ACTION_NAMES
 
-__all__ = ["BraitenbergController", "EpuckEnv"]
+__all__ = ["ACTION_NAMES", "BraitenbergController", "EpuckEnv"]
 __version__ = "0.1.0"
 
 MAX_EPISODE_STEPS = 500  # the paper's episode length (truncation, never termination)

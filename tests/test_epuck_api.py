@@ -5,10 +5,11 @@ from __future__ import annotations
 import subprocess
 import sys
 
-import epuck_gym
 import gymnasium as gym
 import numpy as np
 import pytest
+
+import epuck_gym
 from epuck_gym import EpuckEnv
 
 MODES = ("EpuckProximity-v0", "EpuckCamera-v0")

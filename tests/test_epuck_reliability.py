@@ -6,13 +6,14 @@ import functools
 import os
 import warnings
 
-import epuck_gym
 import gymnasium as gym
 import numpy as np
 import pybullet as p
 import pytest
-from epuck_gym import EpuckEnv
 from gymnasium.utils.env_checker import check_env as gym_check_env
+
+import epuck_gym
+from epuck_gym import EpuckEnv
 
 MODES = ("EpuckProximity-v0", "EpuckCamera-v0")
 

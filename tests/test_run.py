@@ -80,8 +80,17 @@ def test_learns_identity():
     """A promise about learning, not only running: the actor solves IdentityEnv."""
     env = IdentityEnv(3, ep_length=20)
     model = BDPI(
-        "MlpPolicy", env, seed=0, n_critics=4, batch_size=32, learning_starts=32,
-        critic_epochs=4, actor_epochs=4, learning_rate=3e-3, policy_kwargs=dict(net_arch=[32]), gamma=0.0,
+        "MlpPolicy",
+        env,
+        seed=0,
+        n_critics=4,
+        batch_size=32,
+        learning_starts=32,
+        critic_epochs=4,
+        actor_epochs=4,
+        learning_rate=3e-3,
+        policy_kwargs=dict(net_arch=[32]),
+        gamma=0.0,
     )
     model.learn(600)
     eval_env = IdentityEnv(3, ep_length=30)

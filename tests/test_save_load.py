@@ -32,10 +32,20 @@ def test_save_load_round_trip(tmp_path, policy):
         th.testing.assert_close(loaded.policy.state_dict()[key], value, msg=key)
     assert int(loaded.policy.critic.a_slot) == int(model.policy.critic.a_slot)  # A/B roles survive
     for opt in ("actor_optimizer", "critic_optimizer"):
-        for a, b in zip(_optimizer_tensors(getattr(model.policy, opt)), _optimizer_tensors(getattr(loaded.policy, opt))):
+        for a, b in zip(
+            _optimizer_tensors(getattr(model.policy, opt)), _optimizer_tensors(getattr(loaded.policy, opt))
+        ):
             th.testing.assert_close(a, b)
-    for attr in ("n_critics", "n_critic_iterations", "critic_alpha", "actor_lambda", "critic_epochs", "actor_epochs",
-                 "num_timesteps", "_n_updates"):
+    for attr in (
+        "n_critics",
+        "n_critic_iterations",
+        "critic_alpha",
+        "actor_lambda",
+        "critic_epochs",
+        "actor_epochs",
+        "num_timesteps",
+        "_n_updates",
+    ):
         assert getattr(loaded, attr) == getattr(model, attr), attr
     obs = env.observation_space.sample()
     np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])

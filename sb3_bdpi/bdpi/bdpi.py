@@ -16,7 +16,9 @@ from stable_baselines3.common.utils import get_schedule_fn, update_learning_rate
 from torch.nn import functional as F
 
 from sb3_bdpi.bdpi.policies import BDPIPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
-from sb3_bdpi.bdpi.targets import actor_target, critic_target
+from sb3_bdpi.bdpi.targets import actor_target, critic_target, policy_shaping
+from sb3_bdpi.common.advisor import check_advice, is_spec, make_advisor
+from sb3_bdpi.common.buffers import AdvisedDictReplayBuffer, AdvisedReplayBuffer
 
 SelfBDPI = TypeVar("SelfBDPI", bound="BDPI")
 
@@ -57,6 +59,15 @@ class BDPI(OffPolicyAlgorithm):
         actor moves towards each critic's greedy policy. Not an optimizer learning rate.
     :param critic_epochs: Gradient steps fitting each Q^A to its target, per iteration
     :param actor_epochs: Gradient steps fitting the actor to its target, per training epoch
+    :param advisor: Source policy for transfer by policy shaping (Plisnier et al., 2019): a callable
+        mapping a batch of privileged observations (n, ...) to action probabilities (n, n_actions),
+        an SB3 model or policy, a path to a saved ``.zip``, a ``"module:attr"`` string or a dict spec
+        (see :func:`sb3_bdpi.common.advisor.make_advisor`). ``None``: plain BDPI.
+    :param advisor_obs_key: The ``info`` entry that feeds the advisor, for the state being acted in
+    :param acting_advice: Transfer at acting time: sample executed actions from
+        pi * pi_src / (pi . pi_src) instead of pi
+    :param learning_advice: Transfer at learning time, the paper's ``tl`` in [0, 1]: weight of the
+        shaped policy in the actor's target (Eq. 5). 0 gives the plain BDPI actor update.
     :param replay_buffer_class: Replay buffer class to use. If ``None``, it will be automatically selected.
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
     :param optimize_memory_usage: Enable a memory efficient variant of the replay buffer
@@ -99,6 +110,10 @@ class BDPI(OffPolicyAlgorithm):
         actor_lambda: float = 0.05,
         critic_epochs: int = 20,
         actor_epochs: int = 20,
+        advisor: Any = None,
+        advisor_obs_key: str = "proximity",
+        acting_advice: bool = True,
+        learning_advice: float = 0.0,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
@@ -120,6 +135,7 @@ class BDPI(OffPolicyAlgorithm):
             actor_lambda=actor_lambda,
             critic_epochs=critic_epochs,
             actor_epochs=actor_epochs,
+            learning_advice=learning_advice,
             policy_kwargs=policy_kwargs,
         )
         super().__init__(
@@ -160,15 +176,116 @@ class BDPI(OffPolicyAlgorithm):
         self.actor_lambda = actor_lambda
         self.critic_epochs = critic_epochs
         self.actor_epochs = actor_epochs
+        self.advisor = advisor
+        self.advisor_obs_key = advisor_obs_key
+        self.acting_advice = acting_advice
+        self.learning_advice = learning_advice
+        # Set when a loaded model was trained with an advisor that could not be saved
+        self.unsaved_advisor: str | None = None
 
         if _init_setup_model:
             self._setup_model()
 
     def _setup_model(self) -> None:
         self.policy_kwargs["n_critics"] = self.n_critics
+        if self.replay_buffer_class is None:
+            # Advice is stored with every transition, so that an advisor can be (re)attached later
+            dict_obs = isinstance(self.observation_space, spaces.Dict)
+            self.replay_buffer_class = AdvisedDictReplayBuffer if dict_obs else AdvisedReplayBuffer
+        elif not issubclass(self.replay_buffer_class, (AdvisedReplayBuffer, AdvisedDictReplayBuffer)):
+            raise ValueError(
+                f"BDPI stores the advisor's advice with each transition: replay_buffer_class must subclass "
+                f"AdvisedReplayBuffer or AdvisedDictReplayBuffer (sb3_bdpi.common.buffers), "
+                f"got {self.replay_buffer_class.__name__}"
+            )
         super()._setup_model()
         lr = self.learning_rate if self.actor_learning_rate is None else self.actor_learning_rate
         self.actor_lr_schedule = get_schedule_fn(lr)
+        self._advise = make_advisor(self.advisor) if self.advisor is not None else None
+        self._last_advice: np.ndarray | None = None
+
+    # ----------------------------------------------------------------------------------------
+    # Transfer: the advisor
+    # ----------------------------------------------------------------------------------------
+    def set_advisor(self, advisor: Any) -> None:
+        """Attach (or, with ``None``, remove) the advisor, e.g. after loading a model whose
+        advisor was a Python object that could not be saved.
+
+        :param advisor: anything ``advisor`` accepts in the constructor, or ``None``
+        """
+        self.advisor = advisor
+        self._advise = make_advisor(advisor) if advisor is not None else None
+        self.unsaved_advisor = None
+        self._last_advice = None
+
+    def advice(self, infos: list[dict[str, Any]]) -> np.ndarray:
+        """The advisor's action probabilities for the states whose infos are given: (n, n_actions).
+
+        Without an advisor the advice is uniform, which leaves policy shaping and the actor's
+        target unchanged.
+        """
+        n_actions = int(self.action_space.n)  # type: ignore[union-attr]
+        if self._advise is None:
+            return np.full((len(infos), n_actions), 1.0 / n_actions, dtype=np.float32)
+        key = self.advisor_obs_key
+        for info in infos:
+            if key not in info:
+                raise KeyError(
+                    f"the advisor reads info[{key!r}], but the env's info has no such entry "
+                    f"(keys present: {sorted(info)}); set advisor_obs_key to one of them"
+                )
+        privileged = np.stack([np.asarray(info[key]) for info in infos])
+        return check_advice(self._advise(privileged), len(infos), n_actions)
+
+    def advised_action_probabilities(self, observation: Any, infos: list[dict[str, Any]]) -> np.ndarray:
+        """pi * pi_src / (pi . pi_src) for a batch of observations and their infos (lab use;
+        ``predict`` never consults the advisor)."""
+        obs_tensor, _ = self.policy.obs_to_tensor(observation)
+        with th.no_grad():
+            probs = self.policy.action_probabilities(obs_tensor)
+            advice = th.as_tensor(self.advice(infos), device=probs.device)
+            return policy_shaping(probs, advice).cpu().numpy()
+
+    def _check_advisor_present(self) -> None:
+        if self.unsaved_advisor is not None and self._advise is None:
+            raise ValueError(
+                f"this model was trained with an advisor that could not be saved ({self.unsaved_advisor}). "
+                "Re-attach it with model.set_advisor(advisor), or call model.set_advisor(None) to go on "
+                "training without advice."
+            )
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> Any:
+        self._check_advisor_present()
+        if self._last_advice is None:
+            self._last_obs = None  # reset the env: the advice needs the infos of the first states
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        if self._last_advice is None or reset_num_timesteps:
+            self._last_advice = self.advice(self.env.unwrapped.reset_infos)  # type: ignore[union-attr]
+        return result
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: Any,
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        replay_buffer.stage_advice(self._last_advice)  # type: ignore[attr-defined]  # advice of s_t
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+        # The state now acted in: a done env has already been reset, its info is in reset_infos
+        reset_infos = self.env.unwrapped.reset_infos  # type: ignore[union-attr]
+        self._last_advice = self.advice(
+            [reset_infos[i] if done else info for i, (done, info) in enumerate(zip(dones, infos))]
+        )
 
     # ----------------------------------------------------------------------------------------
     # Acting
@@ -185,6 +302,8 @@ class BDPI(OffPolicyAlgorithm):
         obs_tensor, _ = self.policy.obs_to_tensor(self._last_obs)
         with th.no_grad():
             probs = self.policy.action_probabilities(obs_tensor)
+            if self._advise is not None and self.acting_advice:  # transfer at acting time (Eq. 3)
+                probs = policy_shaping(probs, th.as_tensor(self._last_advice, device=probs.device))
         actions = th.multinomial(probs, 1).squeeze(-1).cpu().numpy()
         return actions, actions
 
@@ -198,14 +317,16 @@ class BDPI(OffPolicyAlgorithm):
 
         for _ in range(gradient_steps):
             # Every critic i gets its own minibatch b_i, all drawn from the shared buffer
-            data = self.replay_buffer.sample(self.n_critics * batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            data, advice = self.replay_buffer.sample_with_advice(  # type: ignore[union-attr]
+                self.n_critics * batch_size, env=self._vec_normalize_env
+            )
             per_critic = (self.n_critics, batch_size, 1)
             actions = data.actions.long().view(per_critic)
             rewards = data.rewards.view(per_critic)
             dones = data.dones.view(per_critic)  # 0 on time-limit truncation: it bootstraps
 
             critic_loss, q_a = self._train_critics(data.observations, data.next_observations, actions, rewards, dones)
-            actor_loss, entropy = self._train_actor(data.observations, q_a)
+            actor_loss, entropy, agreement = self._train_actor(data.observations, q_a, advice.view(q_a.shape))
 
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates)
@@ -214,6 +335,8 @@ class BDPI(OffPolicyAlgorithm):
         self.logger.record("train/entropy", entropy)
         self.logger.record("train/q_mean", q_a.mean().item())
         self.logger.record("train/actor_learning_rate", self.actor_lr_schedule(self._current_progress_remaining))
+        if self._advise is not None:
+            self.logger.record("train/advice_agreement", agreement)
 
     def _train_critics(
         self,
@@ -234,9 +357,7 @@ class BDPI(OffPolicyAlgorithm):
                     features = self.policy.critic_features(obs)
                     next_features = self.policy.critic_features(next_obs)
                 q_next = critic.forward_a_b(next_features)  # (2, N_c, B, |A|): Q^A, Q^B on s'
-                target = critic_target(
-                    critic(features), q_next, actions, rewards, dones, self.gamma, self.critic_alpha
-                )
+                target = critic_target(critic(features), q_next, actions, rewards, dones, self.gamma, self.critic_alpha)
             for _ in range(self.critic_epochs):
                 q_a = critic(self.policy.critic_features(obs) if trainable_features else features)
                 # Each critic fits its own MSE; summing keeps every critic's gradient its own
@@ -249,8 +370,9 @@ class BDPI(OffPolicyAlgorithm):
             q_a = critic(self.policy.critic_features(obs) if trainable_features else features)
         return loss.item() / self.n_critics, q_a
 
-    def _train_actor(self, obs: Any, q_a: th.Tensor) -> tuple[float, float]:
-        """CPI towards every critic's greedy policy, each on its own batch (Eq. 4).
+    def _train_actor(self, obs: Any, q_a: th.Tensor, advice: th.Tensor) -> tuple[float, float, float]:
+        """CPI towards every critic's greedy policy, each on its own batch (Eq. 4; Eq. 5 with
+        learning-time advice, ``advice`` being pi_src of the replayed states).
 
         The targets of all critics are computed from the same actor and fitted together,
         in one regression over the N_c minibatches (the batches are independent draws, so a
@@ -259,7 +381,8 @@ class BDPI(OffPolicyAlgorithm):
         shape = q_a.shape  # (N_c, B, |A|)
         with th.no_grad():
             pi = self.policy.action_probabilities(obs).view(shape)
-            target = actor_target(pi, q_a, self.actor_lambda).view(-1, shape[-1])
+            target = actor_target(pi, q_a, self.actor_lambda, advice, self.learning_advice).view(-1, shape[-1])
+            agreement = (pi.argmax(dim=-1) == advice.argmax(dim=-1)).float().mean().item()
         for _ in range(self.actor_epochs):
             probs = self.policy.action_probabilities(obs)
             loss = F.mse_loss(probs, target)
@@ -268,7 +391,7 @@ class BDPI(OffPolicyAlgorithm):
             self.policy.actor_optimizer.step()
         with th.no_grad():
             entropy = -(probs * th.log(probs.clamp_min(1e-12))).sum(dim=-1).mean().item()
-        return loss.item(), entropy
+        return loss.item(), entropy, agreement
 
     def learn(
         self: SelfBDPI,
@@ -289,7 +412,19 @@ class BDPI(OffPolicyAlgorithm):
         )
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "actor_lr_schedule"]
+        excluded = [*super()._excluded_save_params(), "actor_lr_schedule", "_advise", "_last_advice"]
+        if not is_spec(self.advisor):
+            excluded.append("advisor")  # a Python object: saved as a description (unsaved_advisor)
+        return excluded
+
+    def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
+        unsaved = self.unsaved_advisor
+        if self.advisor is not None and not is_spec(self.advisor):
+            self.unsaved_advisor = f"{type(self.advisor).__name__} object"
+        try:
+            super().save(path, exclude, include)
+        finally:
+            self.unsaved_advisor = unsaved
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "policy.actor_optimizer", "policy.critic_optimizer"], []
@@ -303,7 +438,14 @@ def _check_arguments(**kwargs: Any) -> None:
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
 
-    for name in ("buffer_size", "batch_size", "n_critics", "n_critic_iterations", "critic_epochs", "actor_epochs"):
+    for name in (
+        "buffer_size",
+        "batch_size",
+        "n_critics",
+        "n_critic_iterations",
+        "critic_epochs",
+        "actor_epochs",
+    ):
         positive_int(name)
     if kwargs["batch_size"] > kwargs["buffer_size"]:
         raise ValueError(
@@ -314,6 +456,8 @@ def _check_arguments(**kwargs: Any) -> None:
         value = kwargs[name]
         if not 0.0 < float(value) <= 1.0:
             raise ValueError(f"{name} must be in (0, 1], got {value!r}")
+    if not 0.0 <= float(kwargs["learning_advice"]) <= 1.0:
+        raise ValueError(f"learning_advice (the paper's tl) must be in [0, 1], got {kwargs['learning_advice']!r}")
     if not 0.0 <= float(kwargs["gamma"]) <= 1.0:
         raise ValueError(f"gamma must be in [0, 1], got {kwargs['gamma']!r}")
     policy_kwargs = kwargs["policy_kwargs"] or {}

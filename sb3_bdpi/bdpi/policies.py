@@ -154,9 +154,7 @@ class BDPIPolicy(BasePolicy):
             self.make_features_extractor(), self.n_critics, n_actions, self.critic_arch, self.activation_fn
         )
         # The algorithm updates both learning rates before every training step
-        self.actor_optimizer = self.optimizer_class(
-            self.actor.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
-        )
+        self.actor_optimizer = self.optimizer_class(self.actor.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
         self.critic_optimizer = self.optimizer_class(
             self.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
         )

@@ -23,10 +23,11 @@ import os
 import platform
 import time
 
-import epuck_gym
 import gymnasium as gym
 import numpy as np
 import pybullet as p
+
+import epuck_gym
 from epuck_gym.envs.core import CONTROL_SUBSTEPS, PHYSICS_TIMESTEP
 from epuck_gym.envs.robot import Epuck
 from epuck_gym.envs.room import Room
@@ -112,9 +113,7 @@ class Bare:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=3000, help="steps per round (camera: a third)")
     parser.add_argument("--rounds", type=int, default=5)
     args = parser.parse_args()
@@ -153,10 +152,7 @@ def main() -> None:
     print("|---|---:|")
     for name, rate in parts.items():
         print(f"| {name} | {rate:,.0f} |")
-    print(
-        f"\nepuck_gym {epuck_gym.__version__}, pybullet API {p.getAPIVersion()},"
-        f" dt = {CONTROL_SUBSTEPS} x 1/240 s"
-    )
+    print(f"\nepuck_gym {epuck_gym.__version__}, pybullet API {p.getAPIVersion()}, dt = {CONTROL_SUBSTEPS} x 1/240 s")
 
 
 if __name__ == "__main__":

@@ -11,9 +11,10 @@ from __future__ import annotations
 import argparse
 import time
 
-import epuck_gym
 import gymnasium as gym
 import numpy as np
+
+import epuck_gym
 
 
 def run(policy: str, episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

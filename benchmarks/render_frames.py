@@ -10,9 +10,10 @@ import struct
 import zlib
 from pathlib import Path
 
-import epuck_gym  # noqa: F401  (registers the environments)
 import gymnasium as gym
 import numpy as np
+
+import epuck_gym  # noqa: F401  (registers the environments)
 
 
 def write_png(path: Path, image: np.ndarray) -> None:

@@ -75,9 +75,7 @@ class PyBullet:
         """A box body (static when ``mass`` is 0) with matching collision and visual shapes."""
         cid = self.client_id
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=list(half_extents), physicsClientId=cid)
-        vis = p.createVisualShape(
-            p.GEOM_BOX, halfExtents=list(half_extents), rgbaColor=list(rgba), physicsClientId=cid
-        )
+        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=list(half_extents), rgbaColor=list(rgba), physicsClientId=cid)
         return p.createMultiBody(
             baseMass=mass,
             baseCollisionShapeIndex=col,
@@ -104,9 +102,7 @@ class PyBullet:
     def create_multibody(self, **kwargs) -> int:
         return p.createMultiBody(physicsClientId=self.client_id, **kwargs)
 
-    def set_friction(
-        self, body: int, link: int, lateral: float, spinning: float = 0.0, rolling: float = 0.0
-    ) -> None:
+    def set_friction(self, body: int, link: int, lateral: float, spinning: float = 0.0, rolling: float = 0.0) -> None:
         p.changeDynamics(
             body,
             link,
@@ -154,9 +150,7 @@ class PyBullet:
         """Hit fractions along each ray (1.0 = no hit) of a batch of rays, in one PyBullet call."""
         return [hit[2] for hit in p.rayTestBatch(ray_from, ray_to, physicsClientId=self.client_id)]
 
-    def camera_image(
-        self, width: int, height: int, view: Sequence[float], projection: Sequence[float]
-    ) -> np.ndarray:
+    def camera_image(self, width: int, height: int, view: Sequence[float], projection: Sequence[float]) -> np.ndarray:
         """An RGB uint8 image (height, width, 3) from the TinyRenderer (CPU, works in DIRECT mode)."""
         _, _, rgba, _, _ = p.getCameraImage(
             width,

@@ -82,9 +82,7 @@ class EpuckEnv(gym.Env):
         if obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {obs_mode!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}"
-            )
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         camera_width = _positive_int("camera_width", camera_width)
         camera_height = _positive_int("camera_height", camera_height)
         camera_fov = _positive_float("camera_fov", camera_fov)
@@ -161,9 +159,7 @@ class EpuckEnv(gym.Env):
     def render(self) -> np.ndarray | None:
         """Top-down view (render_size × render_size × 3 uint8) of the room, robot and rays."""
         if self.render_mode is None:
-            gym.logger.warn(
-                "render() called without a render_mode; make the env with render_mode='rgb_array'"
-            )
+            gym.logger.warn("render() called without a render_mode; make the env with render_mode='rgb_array'")
             return None
         return self._render_topdown()
 
@@ -218,9 +214,7 @@ class EpuckEnv(gym.Env):
             # A far camera with a narrow field of view: nearly orthographic (TinyRenderer
             # does not take an orthographic matrix), so metres map linearly to pixels.
             fov = math.degrees(2.0 * math.atan(half / _TOPDOWN_HEIGHT))
-            self._topdown_projection = self._sim.perspective(
-                fov, 1.0, _TOPDOWN_HEIGHT - 0.5, _TOPDOWN_HEIGHT + 0.5
-            )
+            self._topdown_projection = self._sim.perspective(fov, 1.0, _TOPDOWN_HEIGHT - 0.5, _TOPDOWN_HEIGHT + 0.5)
         view = self._sim.view_matrix((0.0, 0.0, _TOPDOWN_HEIGHT), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0))
         img = self._sim.camera_image(size, size, view, self._topdown_projection)
         # Draw the rays: red within the penalty distance, orange when they see something, white otherwise.

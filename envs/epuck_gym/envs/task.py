@@ -73,9 +73,7 @@ class NavigationTask:
             raise ValueError(f"pose must be finite, got {pose!r}")
         lim = self.room.half_size - self.robot_radius
         if max(abs(x), abs(y)) > lim:
-            raise ValueError(
-                f"pose ({x:.3f}, {y:.3f}) puts the robot through a wall: need |x|, |y| <= {lim:.3f} m"
-            )
+            raise ValueError(f"pose ({x:.3f}, {y:.3f}) puts the robot through a wall: need |x|, |y| <= {lim:.3f} m")
         if self.room.clearance(x, y) < self.robot_radius:
             cx, cy = self.room.pillar_center
             raise ValueError(

@@ -2,6 +2,13 @@
 
 from sb3_bdpi.bdpi import BDPI, CnnPolicy, MlpPolicy, MultiInputPolicy
 
+# The seed paper's three transfer settings (Section "Setup"): BDPI(..., advisor=..., **TRANSFER_SETTINGS["both"])
+TRANSFER_SETTINGS = {
+    "acting": dict(acting_advice=True, learning_advice=0.0),
+    "learning": dict(acting_advice=False, learning_advice=0.03),
+    "both": dict(acting_advice=True, learning_advice=0.01),
+}
+
 __version__ = "0.1.0"
 
-__all__ = ["BDPI", "CnnPolicy", "MlpPolicy", "MultiInputPolicy", "__version__"]
+__all__ = ["BDPI", "TRANSFER_SETTINGS", "CnnPolicy", "MlpPolicy", "MultiInputPolicy", "__version__"]

@@ -201,8 +201,7 @@ class BDPI(OffPolicyAlgorithm):
         super()._setup_model()
         lr = self.learning_rate if self.actor_learning_rate is None else self.actor_learning_rate
         self.actor_lr_schedule = get_schedule_fn(lr)
-        self._advise = make_advisor(self.advisor) if self.advisor is not None else None
-        self._last_advice: np.ndarray | None = None
+        self._attach_advisor(self.advisor)
 
     # ----------------------------------------------------------------------------------------
     # Transfer: the advisor
@@ -213,10 +212,16 @@ class BDPI(OffPolicyAlgorithm):
 
         :param advisor: anything ``advisor`` accepts in the constructor, or ``None``
         """
-        self.advisor = advisor
-        self._advise = make_advisor(advisor) if advisor is not None else None
+        self._attach_advisor(advisor)
         self.unsaved_advisor = None
-        self._last_advice = None
+
+    def _attach_advisor(self, advisor: Any) -> None:
+        advise = make_advisor(advisor) if advisor is not None else None
+        advisor_actions, n_actions = getattr(advise, "n_actions", None), int(self.action_space.n)  # type: ignore[union-attr]
+        if advisor_actions is not None and advisor_actions != n_actions:
+            raise ValueError(f"the advisor has {advisor_actions} actions, the env has {n_actions}")
+        self.advisor, self._advise = advisor, advise
+        self._last_advice: np.ndarray | None = None
 
     def advice(self, infos: list[dict[str, Any]]) -> np.ndarray:
         """The advisor's action probabilities for the states whose infos are given: (n, n_actions).

@@ -1,0 +1,61 @@
+# BDPI hyperparameters for rl-zoo3 (python -m sb3_bdpi.train --algo bdpi --env ENV_ID).
+# Every entry says where its values come from; docs/zoo.md has the table.
+# "Seed paper": Plisnier et al. 2019, "Transfer Learning Across Simulated Robots With
+# Different Sensors" (Section "Setup"). "ECML": Steckelmacher et al. 2019, arXiv 1903.04193.
+# gamma is stated by neither paper: 0.99 everywhere (BDPI's default).
+
+# Seed paper, proximity task: 16 critics, N_t 1, alpha 0.2, lambda 0.05, 20 epochs,
+# minibatch 256, buffer 50,000, one hidden layer of 100 units, learning rate 1e-4.
+# n_timesteps (200 episodes of 500 steps) is our choice: the paper does not state it.
+EpuckProximity-v0: &seed-paper-proximity
+  n_timesteps: !!float 1e5
+  policy: 'MlpPolicy'
+  learning_rate: !!float 1e-4
+  buffer_size: 50000
+  learning_starts: 256
+  batch_size: 256
+  gamma: 0.99
+  train_freq: 1
+  gradient_steps: 1
+  n_critics: 16
+  n_critic_iterations: 1
+  critic_alpha: 0.2
+  actor_lambda: 0.05
+  critic_epochs: 20
+  actor_epochs: 20
+  policy_kwargs: "dict(net_arch=[100])"
+
+# Seed paper, camera task without transfer: as proximity, with 1 epoch and learning rate
+# 1e-6 (the paper's value; very small, it is what the paper reports). CnnPolicy = NatureCNN
+# features (the zoo transposes the 48x64x3 images to channels first). The 50,000-image buffer
+# takes about 0.9 GB. n_timesteps (400 episodes) is our choice.
+EpuckCamera-v0:
+  <<: *seed-paper-proximity
+  n_timesteps: !!float 2e5
+  policy: 'CnnPolicy'
+  learning_rate: !!float 1e-6
+  critic_epochs: 1
+  actor_epochs: 1
+
+# Untuned, to be tuned: the seed paper's proximity settings as they are.
+CartPole-v1:
+  <<: *seed-paper-proximity
+  n_timesteps: !!float 5e4
+
+# ECML settings for LunarLander: 16 critics, N_t 4, 20 epochs, minibatch 256, learning rate
+# 1e-4, hidden layer of 256 units. n_timesteps is our choice (about 1,000 episodes in ECML).
+LunarLander-v3:
+  <<: *seed-paper-proximity
+  n_timesteps: !!float 3e5
+  n_critic_iterations: 4
+  policy_kwargs: "dict(net_arch=[256])"
+
+# Untuned, to be tuned: the seed paper's proximity settings as they are.
+Acrobot-v1:
+  <<: *seed-paper-proximity
+  n_timesteps: !!float 1e5
+
+# Untuned, to be tuned: the seed paper's proximity settings as they are.
+MountainCar-v0:
+  <<: *seed-paper-proximity
+  n_timesteps: !!float 1.2e5

@@ -1,0 +1,199 @@
+"""Plug BDPI into rl-zoo3: the algorithm, its Optuna sampler, the shipped hyperparameters.
+
+rl-zoo3 has no plugin mechanism: its commands read module-level dicts (``rl_zoo3.ALGOS``,
+``HYPERPARAMS_SAMPLER``, ``HYPERPARAMS_CONVERTER``) when they run, so adding entries to
+them before calling the zoo's own code is enough. :func:`register` does that, once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.resources
+import importlib.util
+import os
+from typing import Any
+
+import optuna
+from torch import nn
+
+from sb3_bdpi.bdpi import BDPI
+
+ALGO = "bdpi"
+HYPERPARAMS_PACKAGE = "sb3_bdpi.hyperparams"
+
+# Hidden layers offered to the tuner: "<layers>x<units>"
+NET_ARCHS = ("1x32", "1x64", "1x100", "1x256", "2x64", "2x256")
+ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
+
+
+def register() -> None:
+    """Make ``--algo bdpi`` and the e-puck env ids known to rl-zoo3 (idempotent)."""
+    from rl_zoo3 import ALGOS
+    from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
+
+    import epuck_gym  # noqa: F401  (registers EpuckProximity-v0 and EpuckCamera-v0)
+
+    ALGOS[ALGO] = BDPI
+    HYPERPARAMS_SAMPLER[ALGO] = sample_bdpi_params
+    HYPERPARAMS_CONVERTER[ALGO] = convert_bdpi_params
+
+
+def use_advised_eval() -> None:
+    """Make the zoo's ``--eval-freq`` evaluation an :class:`AdvisedEvalCallback`.
+
+    It logs what the zoo's ``EvalCallback`` logs (``eval/mean_reward`` is the policy alone,
+    and best_model.zip / evaluations.npz are written as before) and, for a model with an
+    advisor, ``eval/advised_mean_reward`` too. The zoo builds that callback by the name
+    ``EvalCallback`` in its ``exp_manager`` module, hence the swap there.
+    """
+    import rl_zoo3.exp_manager
+
+    from sb3_bdpi.common.callbacks import AdvisedEvalCallback
+
+    rl_zoo3.exp_manager.EvalCallback = AdvisedEvalCallback  # type: ignore[misc]
+
+
+def register_for_playback() -> None:
+    """Like :func:`register`, for ``enjoy`` and ``record_video``: load BDPI without a replay buffer."""
+    register()
+    from rl_zoo3 import ALGOS
+
+    ALGOS[ALGO] = PlaybackBDPI
+
+
+class PlaybackBDPI(BDPI):
+    """``ALGOS["bdpi"]`` while playing a trained agent.
+
+    The zoo's ``enjoy`` and ``record_video`` load off-policy models with ``buffer_size=1``
+    only for a hard-coded list of algorithm names; this gives BDPI the same (a camera model
+    would otherwise allocate its 50,000-image buffer just to act).
+    """
+
+    # enjoy loads without an env, and SB3 then sets no action_space before __init__'s own
+    # checks run; the saved one replaces this fallback as soon as the zip is read
+    action_space = None  # type: ignore[assignment]
+
+    @classmethod
+    def load(cls, path: Any, *args: Any, **kwargs: Any) -> BDPI:  # type: ignore[override]
+        kwargs.setdefault("buffer_size", 1)
+        kwargs.setdefault("optimize_memory_usage", False)
+        return super().load(path, *args, **kwargs)
+
+
+# --------------------------------------------------------------------------------------------
+# Shipped hyperparameter files
+# --------------------------------------------------------------------------------------------
+def shipped_conf_names() -> list[str]:
+    """Names (without ``.yml``) of the hyperparameter files installed with the package."""
+    files = importlib.resources.files(HYPERPARAMS_PACKAGE)
+    return sorted(f.name[: -len(".yml")] for f in files.iterdir() if f.name.endswith(".yml"))
+
+
+def shipped_conf(name: str = ALGO) -> str:
+    """Installed path of ``hyperparams/<name>.yml`` (works editable and from a wheel)."""
+    stem = name[: -len(".yml")] if name.endswith(".yml") else name
+    path = importlib.resources.files(HYPERPARAMS_PACKAGE) / f"{stem}.yml"
+    if not path.is_file():
+        raise FileNotFoundError(_not_found(name))
+    # The package data lies on disk (setuptools never zips it), so the zoo can open() it
+    return os.fspath(path)
+
+
+def with_default_conf(argv: list[str]) -> list[str]:
+    """Arguments for ``rl_zoo3.train`` with BDPI's defaults filled in.
+
+    - no ``--algo``: ``--algo bdpi`` (the zoo's own default is ppo);
+    - ``--algo bdpi`` and no ``--conf-file``: ``--conf-file <installed hyperparams/bdpi.yml>``;
+    - ``--conf-file NAME`` where NAME is no existing file but the name of a shipped file
+      (``bdpi_camera_acting``): the installed path of that file.
+
+    The additions are appended: argparse keeps the last value of an option.
+    """
+    # Same option strings as the zoo's parser, so abbreviations (``--conf``) resolve alike
+    parser = argparse.ArgumentParser(add_help=False)
+    parser.add_argument("--algo", default=None)
+    parser.add_argument("-conf", "--conf-file", default=None)
+    known, _ = parser.parse_known_args(argv)
+    extra: list[str] = []
+    if known.algo is None:
+        known.algo = ALGO
+        extra += ["--algo", ALGO]
+    if known.conf_file is None:
+        if known.algo == ALGO:
+            extra += ["--conf-file", shipped_conf(ALGO)]
+    elif not os.path.exists(known.conf_file):
+        if _is_shipped_name(known.conf_file):
+            extra += ["--conf-file", shipped_conf(known.conf_file)]
+        elif not _is_module(known.conf_file):
+            raise FileNotFoundError(_not_found(known.conf_file))
+    return [*argv, *extra]
+
+
+def _is_shipped_name(name: str) -> bool:
+    stem = name[: -len(".yml")] if name.endswith(".yml") else name
+    return "/" not in stem and os.sep not in stem and stem in shipped_conf_names()
+
+
+def _is_module(name: str) -> bool:
+    """Whether the zoo could import ``name`` (it reads a module's ``hyperparams`` dict)."""
+    if name.endswith((".yml", ".yaml", ".py")):
+        return False
+    try:
+        return importlib.util.find_spec(name) is not None
+    except (ImportError, ValueError):
+        return False
+
+
+def _not_found(name: str) -> str:
+    return (
+        f"No hyperparameter file named {name!r}: it is no file, no Python module and no shipped file "
+        f"(shipped: {', '.join(shipped_conf_names())})"
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Optuna (``-optimize``)
+# --------------------------------------------------------------------------------------------
+def sample_bdpi_params(
+    trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict[str, Any]
+) -> dict[str, Any]:
+    """Sampler for BDPI's hyperparameters (rl-zoo3's ``HYPERPARAMS_SAMPLER`` signature).
+
+    The ranges are centred on the papers' settings: 16 critics, N_t 1 to 4, alpha 0.2,
+    lambda 0.05, 1 to 20 epochs, minibatch 256, learning rates 1e-6 to 1e-4.
+    """
+    params: dict[str, Any] = {
+        "one_minus_gamma": trial.suggest_float("one_minus_gamma", 1e-4, 0.05, log=True),
+        "learning_rate": trial.suggest_float("learning_rate", 1e-6, 3e-3, log=True),
+        "actor_learning_rate": trial.suggest_float("actor_learning_rate", 1e-6, 3e-3, log=True),
+        "batch_size_pow": trial.suggest_int("batch_size_pow", 5, 9),  # 32 to 512
+        "n_critics": trial.suggest_int("n_critics", 4, 32, log=True),
+        "n_critic_iterations": trial.suggest_int("n_critic_iterations", 1, 4),
+        "critic_alpha": trial.suggest_float("critic_alpha", 0.05, 1.0),
+        "actor_lambda": trial.suggest_float("actor_lambda", 0.01, 0.5, log=True),
+        "critic_epochs": trial.suggest_int("critic_epochs", 1, 20, log=True),
+        "actor_epochs": trial.suggest_int("actor_epochs", 1, 20, log=True),
+        "net_arch": trial.suggest_categorical("net_arch", NET_ARCHS),
+        "activation_fn": trial.suggest_categorical("activation_fn", tuple(ACTIVATIONS)),
+    }
+    trial.set_user_attr("gamma", 1 - params["one_minus_gamma"])
+    trial.set_user_attr("batch_size", 2 ** params["batch_size_pow"])
+    return convert_bdpi_params(params)
+
+
+def convert_bdpi_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
+    """Turn sampled (or stored trial) parameters into BDPI constructor arguments."""
+    hyperparams = dict(sampled_params)
+    if "one_minus_gamma" in hyperparams:
+        hyperparams["gamma"] = 1 - hyperparams.pop("one_minus_gamma")
+    if "batch_size_pow" in hyperparams:
+        hyperparams["batch_size"] = 2 ** hyperparams.pop("batch_size_pow")
+    policy_kwargs = dict(hyperparams.get("policy_kwargs") or {})
+    if "net_arch" in hyperparams:
+        layers, units = hyperparams.pop("net_arch").split("x")
+        policy_kwargs["net_arch"] = [int(units)] * int(layers)
+    if "activation_fn" in hyperparams:
+        policy_kwargs["activation_fn"] = ACTIVATIONS[hyperparams.pop("activation_fn")]
+    if policy_kwargs:
+        hyperparams["policy_kwargs"] = policy_kwargs
+    return hyperparams

@@ -86,8 +86,8 @@ def _train_critics_once(model):
     data = model.replay_buffer.sample(model.n_critics * model.batch_size)
     shape = (model.n_critics, model.batch_size, 1)
     return model._train_critics(
-        data.observations,
-        data.next_observations,
+        model.policy.preprocess(data.observations),
+        model.policy.preprocess(data.next_observations),
         data.actions.long().view(shape),
         data.rewards.view(shape),
         data.dones.view(shape),
@@ -170,7 +170,7 @@ def test_actor_fit_reaches_cpi_target():
     q = th.tensor([[0.0, 1.0], [1.0, 0.0]]).repeat(model.n_critics * 4, 1).view(model.n_critics, 8, 2)
     with th.no_grad():
         pi = model.policy.action_probabilities(obs).view(q.shape)
-    model._train_actor(obs, q, th.full_like(q, 0.5))
+    model._train_actor(model.policy.preprocess(obs), q, th.full_like(q, 0.5))
     with th.no_grad():
         new_pi = model.policy.action_probabilities(obs).view(q.shape)
     th.testing.assert_close(new_pi, actor_target(pi, q, model.actor_lambda), atol=2e-3, rtol=0)

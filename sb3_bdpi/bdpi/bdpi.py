@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -163,7 +164,7 @@ class BDPI(OffPolicyAlgorithm):
             supported_action_spaces=None,  # checked below, with a clearer message
             support_multi_env=True,
         )
-        if self.action_space is not None and not isinstance(self.action_space, spaces.Discrete):
+        if getattr(self, "action_space", None) is not None and not isinstance(self.action_space, spaces.Discrete):
             raise ValueError(
                 f"BDPI needs a Discrete action space, got {self.action_space}. "
                 "Box, MultiDiscrete and MultiBinary actions are not supported: BDPI's actor is a "
@@ -182,6 +183,9 @@ class BDPI(OffPolicyAlgorithm):
         self.learning_advice = learning_advice
         # Set when a loaded model was trained with an advisor that could not be saved
         self.unsaved_advisor: str | None = None
+        # A bad advisor is an error when building a model; on load (no setup here) it is stated
+        # instead, so that a deployed policy loads without its lab-only advisor.
+        self._strict_advisor = _init_setup_model
 
         if _init_setup_model:
             self._setup_model()
@@ -201,7 +205,18 @@ class BDPI(OffPolicyAlgorithm):
         super()._setup_model()
         lr = self.learning_rate if self.actor_learning_rate is None else self.actor_learning_rate
         self.actor_lr_schedule = get_schedule_fn(lr)
-        self._attach_advisor(self.advisor)
+        try:
+            self._attach_advisor(self.advisor)
+        except (ImportError, OSError, ValueError, TypeError) as error:
+            if self._strict_advisor:
+                raise
+            warnings.warn(
+                f"the saved advisor {self.advisor!r} could not be restored ({error}); predict() works "
+                "without it, and training needs model.set_advisor(...) first",
+                stacklevel=2,
+            )
+            self.unsaved_advisor, self.advisor = f"{self.advisor!r} (not restored: {error})", None
+            self._attach_advisor(None)
 
     # ----------------------------------------------------------------------------------------
     # Transfer: the advisor
@@ -330,8 +345,10 @@ class BDPI(OffPolicyAlgorithm):
             rewards = data.rewards.view(per_critic)
             dones = data.dones.view(per_critic)  # 0 on time-limit truncation: it bootstraps
 
-            critic_loss, q_a = self._train_critics(data.observations, data.next_observations, actions, rewards, dones)
-            actor_loss, entropy, agreement = self._train_actor(data.observations, q_a, advice.view(q_a.shape))
+            # Images are scaled (and discrete observations one-hot encoded) once for every network
+            obs, next_obs = self.policy.preprocess(data.observations), self.policy.preprocess(data.next_observations)
+            critic_loss, q_a = self._train_critics(obs, next_obs, actions, rewards, dones)
+            actor_loss, entropy, agreement = self._train_actor(obs, q_a, advice.view(q_a.shape))
 
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates)
@@ -352,19 +369,28 @@ class BDPI(OffPolicyAlgorithm):
         dones: th.Tensor,
     ) -> tuple[float, th.Tensor]:
         """N_t iterations of: swap Q^A and Q^B, target (Eq. 1-2), fit Q^A for ``critic_epochs``."""
-        critic, optimizer = self.policy.critic, self.policy.critic_optimizer
-        trainable_features = self.policy.critic_features_trainable
-        features = next_features = None
+        critic, optimizer, policy = self.policy.critic, self.policy.critic_optimizer, self.policy
+        fixed_features = fixed_next_features = None
+        if not policy.critic_features_trainable:  # e.g. Flatten: the features never change
+            with th.no_grad():
+                fixed_features, fixed_next_features = (
+                    policy.critic_features(obs, True),
+                    policy.critic_features(next_obs, True),
+                )
         for _ in range(self.n_critic_iterations):
             critic.swap()
-            with th.no_grad():
-                if features is None or trainable_features:
-                    features = self.policy.critic_features(obs)
-                    next_features = self.policy.critic_features(next_obs)
-                q_next = critic.forward_a_b(next_features)  # (2, N_c, B, |A|): Q^A, Q^B on s'
-                target = critic_target(critic(features), q_next, actions, rewards, dones, self.gamma, self.critic_alpha)
-            for _ in range(self.critic_epochs):
-                q_a = critic(self.policy.critic_features(obs) if trainable_features else features)
+            for epoch in range(self.critic_epochs):
+                features = policy.critic_features(obs, True) if fixed_features is None else fixed_features
+                q_a = critic(features)
+                if epoch == 0:  # the target of this iteration, from Q^A_k and Q^B_k (Eq. 1-2)
+                    with th.no_grad():
+                        next_features = (
+                            policy.critic_features(next_obs, True) if fixed_features is None else fixed_next_features
+                        )
+                        q_next = critic.forward_a_b(next_features)  # (2, N_c, B, |A|): Q^A, Q^B on s'
+                        target = critic_target(
+                            q_a.detach(), q_next, actions, rewards, dones, self.gamma, self.critic_alpha
+                        )
                 # Each critic fits its own MSE; summing keeps every critic's gradient its own
                 loss = F.mse_loss(q_a, target, reduction="none").mean(dim=(1, 2)).sum()
                 optimizer.zero_grad(set_to_none=True)
@@ -372,7 +398,7 @@ class BDPI(OffPolicyAlgorithm):
                 optimizer.step()
 
         with th.no_grad():
-            q_a = critic(self.policy.critic_features(obs) if trainable_features else features)
+            q_a = critic(policy.critic_features(obs, True) if fixed_features is None else fixed_features)
         return loss.item() / self.n_critics, q_a
 
     def _train_actor(self, obs: Any, q_a: th.Tensor, advice: th.Tensor) -> tuple[float, float, float]:
@@ -385,11 +411,11 @@ class BDPI(OffPolicyAlgorithm):
         """
         shape = q_a.shape  # (N_c, B, |A|)
         with th.no_grad():
-            pi = self.policy.action_probabilities(obs).view(shape)
+            pi = self.policy.action_probabilities(obs, preprocessed=True).view(shape)
             target = actor_target(pi, q_a, self.actor_lambda, advice, self.learning_advice).view(-1, shape[-1])
             agreement = (pi.argmax(dim=-1) == advice.argmax(dim=-1)).float().mean().item()
         for _ in range(self.actor_epochs):
-            probs = self.policy.action_probabilities(obs)
+            probs = self.policy.action_probabilities(obs, preprocessed=True)
             loss = F.mse_loss(probs, target)
             self.policy.actor_optimizer.zero_grad(set_to_none=True)
             loss.backward()
@@ -417,7 +443,7 @@ class BDPI(OffPolicyAlgorithm):
         )
 
     def _excluded_save_params(self) -> list[str]:
-        excluded = [*super()._excluded_save_params(), "actor_lr_schedule", "_advise", "_last_advice"]
+        excluded = [*super()._excluded_save_params(), "actor_lr_schedule", "_advise", "_last_advice", "_strict_advisor"]
         if not is_spec(self.advisor):
             excluded.append("advisor")  # a Python object: saved as a description (unsaved_advisor)
         return excluded

@@ -7,6 +7,7 @@ from typing import Any
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import preprocess_obs
 from stable_baselines3.common.torch_layers import (
     BaseFeaturesExtractor,
     CombinedExtractor,
@@ -181,13 +182,17 @@ class BDPIPolicy(BasePolicy):
         """False when the critics' features extractor has no parameters (e.g. Flatten)."""
         return any(p.requires_grad for p in self.critic.features_extractor.parameters())
 
-    def action_probabilities(self, obs: PyTorchObs) -> th.Tensor:
-        """pi(.|s) for a batch of observations: (n, |A|)."""
-        return self.actor(self.extract_features(obs, self.actor.features_extractor))
+    def preprocess(self, obs: PyTorchObs) -> PyTorchObs:
+        """Observations as the features extractors take them (images scaled to [0, 1], one-hot, ...)."""
+        return preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
 
-    def critic_features(self, obs: PyTorchObs) -> th.Tensor:
+    def action_probabilities(self, obs: PyTorchObs, preprocessed: bool = False) -> th.Tensor:
+        """pi(.|s) for a batch of observations: (n, |A|)."""
+        return self.actor(self.actor.features_extractor(obs if preprocessed else self.preprocess(obs)))
+
+    def critic_features(self, obs: PyTorchObs, preprocessed: bool = False) -> th.Tensor:
         """Features of the critics' shared extractor, reshaped to one batch per critic: (N_c, B, F)."""
-        features = self.extract_features(obs, self.critic.features_extractor)
+        features = self.critic.features_extractor(obs if preprocessed else self.preprocess(obs))
         return features.view(self.n_critics, -1, features.shape[-1])
 
     def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:

@@ -11,12 +11,14 @@ import argparse
 import importlib.resources
 import importlib.util
 import os
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import optuna
 from torch import nn
 
 from sb3_bdpi.bdpi import BDPI
+
+if TYPE_CHECKING:
+    import optuna
 
 ALGO = "bdpi"
 HYPERPARAMS_PACKAGE = "sb3_bdpi.hyperparams"
@@ -68,10 +70,6 @@ class PlaybackBDPI(BDPI):
     only for a hard-coded list of algorithm names; this gives BDPI the same (a camera model
     would otherwise allocate its 50,000-image buffer just to act).
     """
-
-    # enjoy loads without an env, and SB3 then sets no action_space before __init__'s own
-    # checks run; the saved one replaces this fallback as soon as the zip is read
-    action_space = None  # type: ignore[assignment]
 
     @classmethod
     def load(cls, path: Any, *args: Any, **kwargs: Any) -> BDPI:  # type: ignore[override]

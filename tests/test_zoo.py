@@ -11,10 +11,12 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
-import yaml
 
 import epuck_gym  # noqa: F401  (registers the e-puck envs)
 from sb3_bdpi import BDPI, zoo
+
+pytest.importorskip("rl_zoo3", reason="the zoo extra is not installed")
+yaml = pytest.importorskip("yaml")
 
 HAS_ADVISOR = "advisor" in inspect.signature(BDPI).parameters
 needs_advisor = pytest.mark.skipif(not HAS_ADVISOR, reason="BDPI has no advisor argument yet")

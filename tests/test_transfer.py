@@ -276,3 +276,19 @@ def test_bad_advisor_specs(advisor, error, message):
 def test_learning_advice_range():
     with pytest.raises(ValueError, match="learning_advice"):
         BDPI("MlpPolicy", HiddenGoalEnv(), learning_advice=1.5)
+
+
+def test_deployed_model_loads_without_its_lab_advisor(tmp_path):
+    _, path = _source_zip(tmp_path, PPO)
+    model = BDPI("MlpPolicy", HiddenGoalEnv(), advisor=path, seed=0, **TINY).learn(30)
+    model.save(tmp_path / "camera")
+    (tmp_path / "ppo_source.zip").unlink()  # the robot in the field has no advisor
+    with pytest.warns(UserWarning, match="could not be restored"):
+        deployed = BDPI.load(tmp_path / "camera")
+    obs = np.zeros((3, 4), np.float32)
+    np.testing.assert_array_equal(
+        deployed.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0]
+    )
+    assert "not restored" in deployed.unsaved_advisor
+    with pytest.raises(ValueError, match="set_advisor"):
+        deployed.set_env(make_vec_env(HiddenGoalEnv)) or deployed.learn(5)

@@ -28,4 +28,4 @@ bench:
 	$(PY) benchmarks/bench_env.py
 
 demo: install
-	$(PY) -m sb3_bdpi.demo
+	$(PY) examples/transfer_demo.py

@@ -15,8 +15,8 @@ def main(argv: list[str] | None = None) -> None:
     zoo.register_for_playback()
     from rl_zoo3.enjoy import enjoy
 
-    if argv is not None:
-        sys.argv = [sys.argv[0], *argv]
+    args = sys.argv[1:] if argv is None else argv
+    sys.argv = [sys.argv[0], *zoo.with_env_packages(args)]  # the zoo parses sys.argv itself
     enjoy()
 
 

@@ -28,12 +28,13 @@ NET_ARCHS = ("1x32", "1x64", "1x100", "1x256", "2x64", "2x256")
 ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
 
 
+ENV_PACKAGES = ("epuck_gym",)  # imported by the zoo (--gym-packages), never by sb3_bdpi
+
+
 def register() -> None:
-    """Make ``--algo bdpi`` and the e-puck env ids known to rl-zoo3 (idempotent)."""
+    """Make ``--algo bdpi`` known to rl-zoo3 (idempotent)."""
     from rl_zoo3 import ALGOS
     from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
-
-    import epuck_gym  # noqa: F401  (registers EpuckProximity-v0 and EpuckCamera-v0)
 
     ALGOS[ALGO] = BDPI
     HYPERPARAMS_SAMPLER[ALGO] = sample_bdpi_params
@@ -97,6 +98,18 @@ def shipped_conf(name: str = ALGO) -> str:
     return os.fspath(path)
 
 
+def with_env_packages(argv: list[str]) -> list[str]:
+    """Add the installed env packages (``epuck_gym``) to the zoo's ``--gym-packages``.
+
+    The zoo imports them, which registers their env ids; the user's own packages are kept.
+    """
+    parser = argparse.ArgumentParser(add_help=False)
+    parser.add_argument("--gym-packages", nargs="+", default=[])
+    known, _ = parser.parse_known_args(argv)
+    missing = [p for p in ENV_PACKAGES if p not in known.gym_packages and importlib.util.find_spec(p) is not None]
+    return [*argv, "--gym-packages", *known.gym_packages, *missing] if missing else list(argv)
+
+
 def with_default_conf(argv: list[str]) -> list[str]:
     """Arguments for ``rl_zoo3.train`` with BDPI's defaults filled in.
 
@@ -124,7 +137,7 @@ def with_default_conf(argv: list[str]) -> list[str]:
             extra += ["--conf-file", shipped_conf(known.conf_file)]
         elif not _is_module(known.conf_file):
             raise FileNotFoundError(_not_found(known.conf_file))
-    return [*argv, *extra]
+    return with_env_packages([*argv, *extra])
 
 
 def _is_shipped_name(name: str) -> bool:

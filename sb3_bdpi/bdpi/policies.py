@@ -36,7 +36,16 @@ class Actor(nn.Module):
         self.logits = nn.Sequential(*create_mlp(features_extractor.features_dim, n_actions, net_arch, activation_fn))
 
     def forward(self, features: th.Tensor) -> th.Tensor:
-        return th.softmax(self.logits(features), dim=-1)
+        return softmax_over_actions(self.logits(features))
+
+
+def softmax_over_actions(logits: th.Tensor) -> th.Tensor:
+    """Softmax over the last dimension of (n, |A|) logits.
+
+    PyTorch's CPU softmax over a short last dimension (a handful of actions) costs ~20x more
+    than over a long leading one; a transposed copy of the small logits tensor is cheaper.
+    """
+    return th.softmax(logits.t().contiguous(), dim=0).t()
 
 
 class CriticEnsemble(nn.Module):
@@ -105,6 +114,7 @@ class BDPIPolicy(BasePolicy):
     :param normalize_images: Whether to normalize images or not, dividing by 255.0 (True by default)
     :param optimizer_class: The optimizer to use, ``th.optim.Adam`` by default
     :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer
+        (``None``: ``dict(fused=True)`` for Adam and AdamW)
     :param n_critics: Number of critics N_c (set by the algorithm from its ``n_critics`` argument)
     """
 
@@ -144,6 +154,9 @@ class BDPIPolicy(BasePolicy):
             actor_arch = critic_arch = list(net_arch)
         self.net_arch = net_arch
         self.actor_arch, self.critic_arch = actor_arch, critic_arch
+        if optimizer_kwargs is None and optimizer_class in (th.optim.Adam, th.optim.AdamW):
+            # One fused kernel per step instead of a dozen small ops per tensor (~10% of a step)
+            self.optimizer_kwargs = dict(fused=True)
         self.activation_fn = activation_fn
         self.n_critics = n_critics
         self._build(lr_schedule)

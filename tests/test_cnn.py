@@ -36,3 +36,37 @@ def test_cnn_critics_share_one_trained_encoder():
     assert model.policy.critic_features_trainable
     assert any(not (b == a).all() for b, a in zip(before, encoder.parameters()))
     assert encoder is not model.policy.actor.features_extractor
+
+
+def test_pooled_image_extractor_is_a_fixed_thumbnail():
+    import torch as th
+
+    from sb3_bdpi.common.torch_layers import PooledImageExtractor
+
+    env = FakeImageEnv(screen_height=36, screen_width=48, n_channels=3)
+    kwargs = {
+        **TINY,
+        "policy_kwargs": dict(
+            net_arch=[8],
+            features_extractor_class=PooledImageExtractor,
+            features_extractor_kwargs=dict(height=6, width=8),
+        ),
+    }
+    model = BDPI("CnnPolicy", env, seed=0, **kwargs).learn(40)
+    extractor = model.policy.critic.features_extractor
+    assert extractor.features_dim == 3 * 6 * 8
+    assert not model.policy.critic_features_trainable and not model.policy.actor_features_trainable
+    image = th.zeros(1, 3, 36, 48)
+    image[:, 0, :6, :6] = 1.0  # one 6x6 pooling window of the red channel
+    features = extractor(image).view(3, 6, 8)
+    assert features[0, 0, 0] == 1.0 and features.sum() == 1.0
+
+
+def test_pooled_image_extractor_rejects_vectors():
+    import gymnasium as gym
+    import pytest
+
+    from sb3_bdpi.common.torch_layers import PooledImageExtractor
+
+    with pytest.raises(ValueError, match="image observation space"):
+        PooledImageExtractor(gym.spaces.Box(0, 1, (4,)))

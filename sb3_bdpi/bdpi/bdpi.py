@@ -409,17 +409,25 @@ class BDPI(OffPolicyAlgorithm):
         in one regression over the N_c minibatches (the batches are independent draws, so a
         state rarely appears in two of them).
         """
-        shape = q_a.shape  # (N_c, B, |A|)
+        shape, policy = q_a.shape, self.policy  # (N_c, B, |A|)
+        fixed = None
+        if not policy.actor_features_trainable:  # a parameter-free extractor: encode once for all epochs
+            with th.no_grad():
+                fixed = policy.actor.features_extractor(obs)
+
+        def probabilities() -> th.Tensor:
+            return policy.actor(fixed) if fixed is not None else policy.action_probabilities(obs, preprocessed=True)
+
         with th.no_grad():
-            pi = self.policy.action_probabilities(obs, preprocessed=True).view(shape)
+            pi = probabilities().view(shape)
             target = actor_target(pi, q_a, self.actor_lambda, advice, self.learning_advice).view(-1, shape[-1])
             agreement = (pi.argmax(dim=-1) == advice.argmax(dim=-1)).float().mean().item()
         for _ in range(self.actor_epochs):
-            probs = self.policy.action_probabilities(obs, preprocessed=True)
+            probs = probabilities()
             loss = F.mse_loss(probs, target)
-            self.policy.actor_optimizer.zero_grad(set_to_none=True)
+            policy.actor_optimizer.zero_grad(set_to_none=True)
             loss.backward()
-            self.policy.actor_optimizer.step()
+            policy.actor_optimizer.step()
         with th.no_grad():
             entropy = -(probs * th.log(probs.clamp_min(1e-12))).sum(dim=-1).mean().item()
         return loss.item(), entropy, agreement

@@ -195,6 +195,11 @@ class BDPIPolicy(BasePolicy):
         """False when the critics' features extractor has no parameters (e.g. Flatten)."""
         return any(p.requires_grad for p in self.critic.features_extractor.parameters())
 
+    @property
+    def actor_features_trainable(self) -> bool:
+        """False when the actor's features extractor has no parameters (e.g. Flatten)."""
+        return any(p.requires_grad for p in self.actor.features_extractor.parameters())
+
     def preprocess(self, obs: PyTorchObs) -> PyTorchObs:
         """Observations as the features extractors take them (images scaled to [0, 1], one-hot, ...)."""
         return preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)

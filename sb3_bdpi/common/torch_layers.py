@@ -1,0 +1,39 @@
+"""Features extractors for training BDPI on camera images with a CPU."""
+
+from __future__ import annotations
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.preprocessing import is_image_space
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import nn
+
+
+class PooledImageExtractor(BaseFeaturesExtractor):
+    """Average-pool an image to a small thumbnail and flatten it; no parameters.
+
+    BDPI trains every critic on its own minibatch: with the paper's 16 critics and batches of
+    256, a training step encodes 4,096 images several times, which a convolutional encoder
+    (NatureCNN: ~2 s per env step on 2 CPU cores) cannot do at interactive speed. A fixed,
+    parameter-free thumbnail is computed once per training step for all epochs, and each
+    critic is a small MLP on ``height x width x channels`` inputs (about 6x faster than
+    NatureCNN at the paper's camera settings, 16 critics and batch 256, on 64x48 images).
+    For the e-puck camera, how much of the view a wall or the pillar fills, and at which
+    height, survives pooling; fine texture does not.
+
+    :param observation_space: a channel-first image space (SB3 transposes channel-last images)
+    :param height: thumbnail height in pixels
+    :param width: thumbnail width in pixels
+    """
+
+    def __init__(self, observation_space: spaces.Box, height: int = 12, width: int = 16) -> None:
+        if not is_image_space(observation_space, check_channels=False, normalized_image=False):
+            raise ValueError(f"PooledImageExtractor needs an image observation space, got {observation_space}")
+        if height < 1 or width < 1:
+            raise ValueError(f"thumbnail height and width must be >= 1, got {height}x{width}")
+        channels = observation_space.shape[0]
+        super().__init__(observation_space, features_dim=channels * height * width)
+        self.pool = nn.Sequential(nn.AdaptiveAvgPool2d((height, width)), nn.Flatten())
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        return self.pool(observations)

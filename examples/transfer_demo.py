@@ -23,6 +23,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecTransposeImage
 import epuck_gym  # noqa: F401  (registers EpuckProximity-v0 and EpuckCamera-v0)
 from sb3_bdpi import BDPI, TRANSFER_SETTINGS
 from sb3_bdpi.common.callbacks import evaluate_advised_policy
+from sb3_bdpi.common.torch_layers import PooledImageExtractor
 
 
 def main() -> None:
@@ -48,7 +49,8 @@ def main() -> None:
         actor_epochs=1,
         learning_rate=3e-4,
         learning_starts=64,
-        policy_kwargs=dict(net_arch=[64], features_extractor_kwargs=dict(features_dim=64)),
+        # A fixed 12x16 thumbnail of each frame instead of a CNN: fast on a CPU
+        policy_kwargs=dict(net_arch=[64], features_extractor_class=PooledImageExtractor),
         tensorboard_log=args.tensorboard_log or None,
         seed=args.seed,
         verbose=0,

@@ -70,3 +70,18 @@ def test_pooled_image_extractor_rejects_vectors():
 
     with pytest.raises(ValueError, match="image observation space"):
         PooledImageExtractor(gym.spaces.Box(0, 1, (4,)))
+
+
+def test_policy_classes_as_import_strings():
+    """What a zoo YAML file can carry: classes named by 'module:attr' strings."""
+    from sb3_bdpi.common.torch_layers import PooledImageExtractor
+
+    env = FakeImageEnv(screen_height=36, screen_width=48, n_channels=3)
+    policy_kwargs = dict(
+        net_arch=[8],
+        features_extractor_class="sb3_bdpi.common.torch_layers:PooledImageExtractor",
+        activation_fn="torch.nn:ReLU",
+    )
+    model = BDPI("CnnPolicy", env, seed=0, **{**TINY, "policy_kwargs": policy_kwargs})
+    assert isinstance(model.policy.critic.features_extractor, PooledImageExtractor)
+    assert isinstance(model.policy.critic.slots[0].activation, __import__("torch").nn.ReLU)

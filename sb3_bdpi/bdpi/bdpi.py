@@ -20,6 +20,7 @@ from sb3_bdpi.bdpi.policies import BDPIPolicy, CnnPolicy, MlpPolicy, MultiInputP
 from sb3_bdpi.bdpi.targets import actor_target, critic_target, policy_shaping
 from sb3_bdpi.common.advisor import check_advice, is_spec, make_advisor
 from sb3_bdpi.common.buffers import AdvisedDictReplayBuffer, AdvisedReplayBuffer
+from sb3_bdpi.common.imports import import_object
 
 SelfBDPI = TypeVar("SelfBDPI", bound="BDPI")
 
@@ -192,6 +193,10 @@ class BDPI(OffPolicyAlgorithm):
 
     def _setup_model(self) -> None:
         self.policy_kwargs["n_critics"] = self.n_critics
+        for key in ("features_extractor_class", "activation_fn"):
+            # A "module:attr" string, as a zoo YAML file can carry it
+            if isinstance(self.policy_kwargs.get(key), str):
+                self.policy_kwargs[key] = import_object(self.policy_kwargs[key])
         if self.replay_buffer_class is None:
             # Advice is stored with every transition, so that an advisor can be (re)attached later
             dict_obs = isinstance(self.observation_space, spaces.Dict)

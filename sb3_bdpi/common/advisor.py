@@ -18,7 +18,6 @@ Specs (strings and dicts) are saved with the model and resolved again on load.
 
 from __future__ import annotations
 
-import importlib
 import inspect
 import os
 from collections.abc import Callable
@@ -30,6 +29,8 @@ from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.save_util import load_from_zip_file
+
+from sb3_bdpi.common.imports import import_object
 
 AdviceFn = Callable[[np.ndarray], Any]
 AdvisorSpec = str | dict
@@ -76,19 +77,11 @@ def _from_dict(spec: dict) -> AdviceFn:
 
 
 def _from_import(target: str, kwargs: dict[str, Any]) -> AdviceFn:
-    module_name, sep, attr = target.partition(":")
-    if not sep or not module_name or not attr:
+    if ":" not in target:
         raise ValueError(
             f"advisor string {target!r} is neither a path to a saved model (.zip) nor a 'module:attr' import path"
         )
-    try:
-        obj: Any = importlib.import_module(module_name)
-    except ImportError as error:
-        raise ValueError(f"cannot import the advisor's module {module_name!r}: {error}") from error
-    for part in attr.split("."):
-        if not hasattr(obj, part):
-            raise ValueError(f"module {module_name!r} has no attribute {attr!r} (advisor {target!r})")
-        obj = getattr(obj, part)
+    obj = import_object(target)
     # A class or a factory function builds the advisor; an object that is already callable is it
     if inspect.isclass(obj) or (inspect.isfunction(obj) and kwargs):
         obj = obj(**kwargs)

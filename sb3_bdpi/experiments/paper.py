@@ -1,0 +1,199 @@
+"""Reproduce the seed paper's experiment: five settings, N seeds, a figure and a table.
+
+    python -m sb3_bdpi.experiments.paper --seeds 3 --out results/paper     # the full run
+    python -m sb3_bdpi.experiments.paper --quick --out results/quick       # minutes
+
+Settings (Plisnier et al. 2019, "Results"): (i) proximity, no transfer, whose best model
+becomes the source of the same seed's camera runs; (ii) camera, no transfer; (iii) camera,
+transfer at acting time (tl 0); (iv) camera, at learning time only (tl 0.03); (v) camera, both
+(tl 0.01). Every run is a zoo training run (``python -m sb3_bdpi.train``) with the shipped
+configurations; up to ``--jobs`` run in parallel; finished runs are skipped, so an interrupted
+experiment resumes where it stopped. The zoo's evaluation (``eval/mean_reward``,
+``evaluations.npz``) is the camera policy alone, i.e. its deployment return.
+
+CPU profile (the default): the camera policies read a fixed 12x16 thumbnail of each frame
+(:class:`~sb3_bdpi.common.torch_layers.PooledImageExtractor`) instead of NatureCNN, which at
+the paper's 16 critics x 256 transitions costs ~2 s per env step on 2 cores; ``--cnn`` keeps
+NatureCNN.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+PROXIMITY, CAMERA = "EpuckProximity-v0", "EpuckCamera-v0"
+POOLED = "dict(net_arch=[100], features_extractor_class='sb3_bdpi.common.torch_layers:PooledImageExtractor')"
+# Tiny settings of the quick profile: every code path, in minutes
+QUICK_PARAMS = [
+    "n_critics:2",
+    "batch_size:16",
+    "buffer_size:2000",
+    "learning_starts:32",
+    "critic_epochs:1",
+    "actor_epochs:1",
+]
+
+
+@dataclass(frozen=True)
+class Setting:
+    name: str
+    label: str
+    env: str
+    conf: str
+    advised: bool = False
+
+
+SETTINGS = (
+    Setting("proximity", "proximity, no transfer", PROXIMITY, "bdpi"),
+    Setting("camera", "camera, no transfer", CAMERA, "bdpi"),
+    Setting("camera_acting", "camera, acting time (tl 0)", CAMERA, "bdpi_camera_acting", advised=True),
+    Setting("camera_learning", "camera, learning time (tl 0.03)", CAMERA, "bdpi_camera_learning", advised=True),
+    Setting("camera_both", "camera, both (tl 0.01)", CAMERA, "bdpi_camera_both", advised=True),
+)
+
+
+@dataclass
+class Run:
+    setting: Setting
+    seed: int
+    root: Path
+    args: list[str] = field(default_factory=list)
+
+    @property
+    def folder(self) -> Path:
+        return self.root / "runs" / self.setting.name / f"seed{self.seed}"
+
+    @property
+    def log_dir(self) -> Path:
+        """The zoo's run folder: <folder>/bdpi/<env>_1."""
+        return self.folder / "bdpi" / f"{self.setting.env}_1"
+
+    @property
+    def finished(self) -> bool:
+        return (self.folder / "finished.json").is_file()
+
+
+def zoo_command(run: Run, steps: int, eval_freq: int, eval_episodes: int, quick: bool, cnn: bool) -> list[str]:
+    params: list[str] = []
+    if run.setting.env == CAMERA and not cnn:
+        params.append(f"policy_kwargs:{POOLED!r}")
+    if quick:
+        params += QUICK_PARAMS
+    if run.setting.advised:
+        source = Run(SETTINGS[0], run.seed, run.root).log_dir / "best_model.zip"
+        params.append(f"advisor:{str(source)!r}")
+    command = [
+        sys.executable,
+        "-m",
+        "sb3_bdpi.train",
+        "--algo",
+        "bdpi",
+        "--env",
+        run.setting.env,
+        "--conf-file",
+        run.setting.conf,
+        "-f",
+        str(run.folder),
+        "--seed",
+        str(run.seed),
+        "-n",
+        str(steps),
+        "--eval-freq",
+        str(eval_freq),
+        "--eval-episodes",
+        str(eval_episodes),
+        "--num-threads",
+        "1",
+        "-tb",
+        str(run.folder / "tb"),
+        "--verbose",
+        "0",
+    ]
+    if quick:
+        command += ["--env-kwargs", "max_episode_steps:100"]
+    return command + ["-params", *params] if params else command
+
+
+def execute(run: Run, command: list[str]) -> float:
+    """Run one zoo training; a run found unfinished is started again from scratch."""
+    if run.folder.exists():
+        shutil.rmtree(run.folder)
+    run.folder.mkdir(parents=True)
+    start = time.perf_counter()
+    with open(run.folder / "train.log", "w") as log:
+        result = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, check=False)
+    if result.returncode != 0:
+        raise RuntimeError(f"{run.setting.name} seed {run.seed} failed; see {run.folder / 'train.log'}")
+    wall = time.perf_counter() - start
+    (run.folder / "finished.json").write_text(json.dumps({"command": command, "wall_s": wall}, indent=1))
+    return wall
+
+
+def run_all(runs: list[Run], commands: dict[int, list[str]], jobs: int) -> None:
+    todo = [r for r in runs if not r.finished]
+    for r in runs:
+        if r.finished:
+            print(f"skip   {r.setting.name:<16} seed {r.seed} (finished)", flush=True)
+    if not todo:
+        return
+    with ThreadPoolExecutor(max_workers=jobs) as pool:  # each run is its own process
+        futures = {pool.submit(execute, r, commands[id(r)]): r for r in todo}
+        for future, r in futures.items():
+            wall = future.result()
+            print(f"done   {r.setting.name:<16} seed {r.seed} in {wall:.0f} s", flush=True)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, default=Path("results/paper"), help="output folder")
+    parser.add_argument("--seeds", type=int, default=3, help="runs per setting (the paper: 3)")
+    parser.add_argument("--steps", type=int, default=None, help="env steps per camera run (default: the yml's)")
+    parser.add_argument("--source-steps", type=int, default=None, help="env steps per proximity run")
+    parser.add_argument("--eval-freq", type=int, default=5000, help="deployment evaluation every N steps")
+    parser.add_argument("--eval-episodes", type=int, default=3)
+    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="runs in parallel")
+    parser.add_argument("--quick", action="store_true", help="tiny budgets and settings, one seed: for CI")
+    parser.add_argument("--cnn", action="store_true", help="NatureCNN camera encoder (the paper's kind; slow)")
+    parser.add_argument("--results-md", type=Path, default=None, help="where to write the report (default OUT)")
+    args = parser.parse_args(argv)
+    if args.quick:
+        args.seeds, args.eval_freq, args.eval_episodes = 1, 150, 1
+        args.steps, args.source_steps = args.steps or 300, args.source_steps or 300
+    if args.seeds < 1 or args.jobs < 1:
+        parser.error("--seeds and --jobs must be >= 1")
+
+    from sb3_bdpi.experiments import report  # matplotlib is only needed here
+
+    start = time.perf_counter()
+    stages = []
+    for settings in (SETTINGS[:1], SETTINGS[1:]):  # the sources first, then the camera runs
+        runs, commands = [], {}
+        for setting in settings:
+            steps = args.source_steps if setting.env == PROXIMITY else args.steps
+            for seed in range(args.seeds):
+                run = Run(setting, seed, args.out)
+                steps_arg = steps if steps is not None else report.yml_steps(setting)
+                commands[id(run)] = zoo_command(
+                    run, steps_arg, args.eval_freq, args.eval_episodes, args.quick, args.cnn
+                )
+                runs.append(run)
+        run_all(runs, commands, args.jobs)
+        stages += runs
+    wall = time.perf_counter() - start
+    machine = f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    command = "python -m sb3_bdpi.experiments.paper " + " ".join(argv if argv is not None else sys.argv[1:])
+    report.write(stages, args.out, args.results_md or args.out / "results.md", command, machine, wall)
+
+
+if __name__ == "__main__":
+    main()

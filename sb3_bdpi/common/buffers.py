@@ -47,6 +47,11 @@ class _AdviceStorage:
         self._sampled_advice = self.advice[batch_inds, env_indices]
         return super()._get_samples(batch_inds, env)  # type: ignore[misc]
 
+    def to_torch(self, array: np.ndarray, copy: bool = True) -> th.Tensor:
+        # Every array sampling converts is a fresh result of fancy indexing: SB3's extra copy
+        # would only double the cost (4x for 4,096 camera frames per training step).
+        return th.as_tensor(array, device=self.device)  # type: ignore[attr-defined]
+
     def sample_with_advice(self, batch_size: int, env: VecNormalize | None = None) -> tuple[Any, th.Tensor]:
         """Sample transitions, and the advice stored for each of their states: (batch_size, n_actions)."""
         samples = self.sample(batch_size, env=env)  # type: ignore[attr-defined]

@@ -1,0 +1,671 @@
+"""Sample efficiency: BDPI against SB3 DQN and PPO (rl-zoo3's tuned hyperparameters).
+
+    python benchmarks/sample_efficiency.py                       # every algo on both envs, 3 seeds
+    python benchmarks/sample_efficiency.py --envs CartPole-v1 --algos bdpi dqn \\
+        --steps bdpi:CartPole-v1=8000 CartPole-v1=50000 --eval-freq CartPole-v1=500 --jobs 2
+    python benchmarks/sample_efficiency.py --report-only         # plot and table from the CSVs
+
+Each (algo, env, seed) trains in its own process (at most ``--jobs`` at once, one torch
+thread each). Every ``--eval-freq`` env steps the deterministic policy is evaluated on a
+separate env for ``--eval-episodes`` episodes; every training episode (Monitor) is recorded
+with its env step and episode index. Per run, two CSVs go to ``--out``:
+
+- ``sample_efficiency__ALGO__ENV__sSEED__eval.csv``: one row per evaluation point;
+- ``sample_efficiency__ALGO__ENV__sSEED__episodes.csv``: one row per training episode.
+
+While a run is going they are written as ``...partial.csv`` (so a stopped run still leaves its
+curve, labelled partial); a finished run with the same budget is skipped on the next call.
+The plot goes to ``docs/_static/sample_efficiency.png`` and the table to
+``docs/_bench_sample_efficiency.md``.
+
+Hyperparameters: ``dqn`` and ``ppo`` read rl-zoo3's own ``hyperparams/{dqn,ppo}.yml``
+(installed package), ``bdpi`` reads this project's ``hyperparams/bdpi.yml`` as shipped.
+Schedules (``lin_0.001``) go through rl-zoo3's ``ExperimentManager._preprocess_schedules``
+(linear over the budget of the run), ``policy_kwargs`` strings are evaluated as the zoo does,
+``n_envs`` is honoured (env steps are summed over the envs, as ``num_timesteps`` is).
+``bdpi-light`` is the ``bdpi`` entry with 8 critics, N_t 1 and 5 critic and actor epochs
+(about 5x cheaper per env step), for budgets the shipped settings do not fit in.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import glob
+import multiprocessing as mp
+import os
+import platform
+import shlex
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_OUT = ROOT / "benchmarks" / "results"
+DEFAULT_PNG = ROOT / "docs" / "_static" / "sample_efficiency.png"
+DEFAULT_MD = ROOT / "docs" / "_bench_sample_efficiency.md"
+
+ALGOS = ("bdpi", "bdpi-light", "dqn", "ppo")
+ENVS = ("CartPole-v1", "LunarLander-v3")
+LIGHT = dict(n_critics=8, n_critic_iterations=1, critic_epochs=5, actor_epochs=5)
+SOLVED = {"CartPole-v1": 475.0}  # evaluation return that counts as solved
+EPISODE_MARK = {"LunarLander-v3": 300}  # training episode at which the mean return is read
+EPISODE_TARGET = {"LunarLander-v3": 150.0}
+EPISODE_WINDOW = 10  # training returns are averaged over this many episodes
+# rough training env steps/s on one core, only to order the runs (longest first)
+RATE = {
+    ("bdpi", "CartPole-v1"): 11.0,
+    ("bdpi-light", "CartPole-v1"): 50.0,
+    ("bdpi", "LunarLander-v3"): 3.0,
+    ("bdpi-light", "LunarLander-v3"): 25.0,
+    ("dqn", "LunarLander-v3"): 500.0,
+    ("ppo", "LunarLander-v3"): 1500.0,
+}
+COLORS = {"bdpi": "tab:red", "bdpi-light": "tab:orange", "dqn": "tab:blue", "ppo": "tab:green"}
+EVAL_FIELDS = [
+    "algo",
+    "env",
+    "seed",
+    "budget",
+    "eval_point",
+    "env_step",
+    "episodes",
+    "mean_return",
+    "std_return",
+    "wall_s",
+]
+INVOCATION_FIELDS = ["started", "command", "jobs", "runs", "wall_s"]
+EPISODE_FIELDS = ["algo", "env", "seed", "budget", "episode", "env_step", "return", "length", "wall_s"]
+
+
+# --------------------------------------------------------------------------- hyperparameters
+def hyperparams(algo: str, env_id: str) -> dict:
+    """The raw yml entry (rl-zoo3's for dqn/ppo, this project's for bdpi), unprocessed."""
+    import yaml
+
+    if algo in ("bdpi", "bdpi-light"):
+        path = ROOT / "hyperparams" / "bdpi.yml"
+    else:
+        import rl_zoo3
+
+        path = Path(rl_zoo3.__file__).parent / "hyperparams" / f"{algo}.yml"
+    with open(path) as f:
+        entries = yaml.safe_load(f)
+    if env_id not in entries:
+        raise KeyError(f"{path} has no entry for {env_id}")
+    params = dict(entries[env_id])
+    if algo == "bdpi-light":
+        params.update(LIGHT)
+    return params
+
+
+def model_kwargs(algo: str, env_id: str) -> tuple[dict, int, int]:
+    """(constructor kwargs, n_envs, the yml's n_timesteps), processed the way rl-zoo3 does."""
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    params = hyperparams(algo, env_id)
+    n_envs = int(params.pop("n_envs", 1))
+    n_timesteps = int(float(params.pop("n_timesteps")))
+    if params.pop("normalize", False):
+        raise NotImplementedError(f"{algo} on {env_id}: VecNormalize entries are not supported here")
+    for key in ("env_wrapper", "vec_env_wrapper", "callback", "frame_stack", "env_kwargs", "monitor_kwargs"):
+        if key in params:
+            raise NotImplementedError(f"{algo} on {env_id}: '{key}' in the yml is not supported here")
+    params = ExperimentManager._preprocess_schedules(params)
+    if isinstance(params.get("train_freq"), list):
+        params["train_freq"] = tuple(params["train_freq"])
+    for key in ("policy_kwargs", "replay_buffer_kwargs"):
+        if isinstance(params.get(key), str):
+            params[key] = eval(params[key])  # the zoo's convention: trusted yml strings
+    return params, n_envs, n_timesteps
+
+
+def algo_class(algo: str):
+    if algo in ("bdpi", "bdpi-light"):
+        from sb3_bdpi import BDPI
+
+        return BDPI
+    from stable_baselines3 import DQN, PPO
+
+    return {"dqn": DQN, "ppo": PPO}[algo]
+
+
+# --------------------------------------------------------------------------- one run
+def run_name(algo: str, env_id: str, seed: int) -> str:
+    return f"sample_efficiency__{algo}__{env_id}__s{seed}"
+
+
+def write_csv(path: Path, fields: list[str], rows: list[dict]) -> None:
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+    os.replace(tmp, path)
+
+
+def read_csv(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def train_one(job: dict) -> dict:
+    """Train one (algo, env, seed); runs in a child process."""
+    import torch as th
+
+    th.set_num_threads(1)
+    warnings.filterwarnings("ignore", category=UserWarning)
+    warnings.filterwarnings("ignore", category=DeprecationWarning)
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    algo, env_id, seed, budget = job["algo"], job["env"], job["seed"], job["budget"]
+    eval_freq, n_eval = job["eval_freq"], job["eval_episodes"]
+    out = Path(job["out"])
+    name = run_name(algo, env_id, seed)
+    eval_partial, ep_partial = out / f"{name}__eval.partial.csv", out / f"{name}__episodes.partial.csv"
+    start = time.time()
+
+    kwargs, n_envs, _ = model_kwargs(algo, env_id)
+    policy = kwargs.pop("policy")
+    env = make_vec_env(env_id, n_envs=n_envs, seed=seed)
+    eval_env = make_vec_env(env_id, n_envs=1, seed=seed + 10_000)
+    model = algo_class(algo)(policy, env, seed=seed, verbose=0, device="cpu", **kwargs)
+    base = dict(algo=algo, env=env_id, seed=seed, budget=budget)
+    evals: list[dict] = []
+    episodes: list[dict] = []
+
+    def evaluate(point: int, step: int) -> None:
+        mean, std = evaluate_policy(model, eval_env, n_eval_episodes=n_eval, deterministic=True)
+        evals.append(
+            dict(
+                base,
+                eval_point=point,
+                env_step=step,
+                episodes=len(episodes),
+                mean_return=f"{mean:.2f}",
+                std_return=f"{std:.2f}",
+                wall_s=f"{time.time() - start:.1f}",
+            )
+        )
+        write_csv(eval_partial, EVAL_FIELDS, evals)
+        write_csv(ep_partial, EPISODE_FIELDS, episodes)
+        print(
+            f"[{algo} {env_id} s{seed}] step {step:>7d}  episodes {len(episodes):>5d}  eval {mean:8.2f} +- {std:6.2f}"
+            f"  ({time.time() - start:.0f} s)",
+            flush=True,
+        )
+
+    class Recorder(BaseCallback):
+        next_eval = eval_freq
+
+        def _on_step(self) -> bool:
+            for info in self.locals.get("infos", []):
+                if "episode" in info:
+                    ep = info["episode"]
+                    episodes.append(
+                        dict(
+                            base,
+                            episode=len(episodes) + 1,
+                            env_step=self.num_timesteps,
+                            **{"return": f"{ep['r']:.2f}"},
+                            length=int(ep["l"]),
+                            wall_s=f"{time.time() - start:.1f}",
+                        )
+                    )
+            if self.num_timesteps >= self.next_eval:
+                point = (self.num_timesteps // eval_freq) * eval_freq
+                evaluate(point, self.num_timesteps)
+                self.next_eval = point + eval_freq
+            return True
+
+    evaluate(0, 0)
+    model.learn(total_timesteps=budget, callback=Recorder())
+    if int(evals[-1]["env_step"]) != model.num_timesteps:
+        evaluate(model.num_timesteps, model.num_timesteps)
+    write_csv(out / f"{name}__episodes.csv", EPISODE_FIELDS, episodes)
+    write_csv(out / f"{name}__eval.csv", EVAL_FIELDS, evals)  # written last: marks the run finished
+    for path in (eval_partial, ep_partial):
+        path.unlink(missing_ok=True)
+    return dict(job, wall_s=time.time() - start, episodes=len(episodes))
+
+
+def finished(job: dict) -> bool:
+    path = Path(job["out"]) / f"{run_name(job['algo'], job['env'], job['seed'])}__eval.csv"
+    if not path.exists():
+        return False
+    rows = read_csv(path)
+    return bool(rows) and int(rows[0]["budget"]) == job["budget"]
+
+
+# --------------------------------------------------------------------------- flags
+def per_run_value(entries: list[str] | None, algo: str, env_id: str, default: int | None) -> int | None:
+    """Entries 'N', 'ALGO=N', 'ENV=N' or 'ALGO:ENV=N'; the most specific one wins."""
+    best, rank = default, -1
+    for entry in entries or []:
+        key, _, value = entry.rpartition("=")
+        if not key:
+            candidates = {"": 0}
+        else:
+            candidates = {f"{algo}:{env_id}": 3, env_id: 2, algo: 1}
+        if key in candidates and candidates[key] > rank:
+            best, rank = int(float(value)), candidates[key]
+    return best
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--envs", nargs="+", default=list(ENVS))
+    p.add_argument("--algos", nargs="+", default=["bdpi", "dqn", "ppo"], choices=ALGOS)
+    p.add_argument(
+        "--seeds",
+        nargs="+",
+        default=["3"],
+        help="seeds 0..N-1, same syntax as --steps (e.g. '3 bdpi:LunarLander-v3=1')",
+    )
+    p.add_argument(
+        "--steps",
+        nargs="*",
+        help="budget in env steps: N, ALGO=N, ENV=N or ALGO:ENV=N (most specific wins; default: the yml's n_timesteps)",
+    )
+    p.add_argument(
+        "--eval-freq",
+        nargs="*",
+        default=["CartPole-v1=500", "LunarLander-v3=10000"],
+        help="env steps between evaluations, same syntax as --steps",
+    )
+    p.add_argument("--eval-episodes", type=int, default=5)
+    p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="folder for the CSVs")
+    p.add_argument("--png", type=Path, default=DEFAULT_PNG)
+    p.add_argument("--md", type=Path, default=DEFAULT_MD)
+    p.add_argument("--report-only", action="store_true", help="only the plot and the table, from the CSVs")
+    p.add_argument("--note", action="append", default=[], help="a line added to the table file (repeatable)")
+    return p.parse_args(argv)
+
+
+# --------------------------------------------------------------------------- report
+def load_runs(out: Path) -> dict:
+    """{(algo, env): {seed: dict(eval=rows, episodes=rows, partial=bool)}}, finished runs preferred."""
+    runs: dict = {}
+    for path in sorted(glob.glob(str(out / "sample_efficiency__*__eval*.csv"))):
+        partial = path.endswith(".partial.csv")
+        rows = read_csv(Path(path))
+        if not rows:
+            continue
+        key, seed = (rows[0]["algo"], rows[0]["env"]), int(rows[0]["seed"])
+        if not partial or seed not in runs.get(key, {}):
+            ep_path = Path(path.replace("__eval", "__episodes"))
+            episodes = read_csv(ep_path) if ep_path.exists() else []
+            runs.setdefault(key, {})[seed] = dict(eval=rows, episodes=episodes, partial=partial)
+    return runs
+
+
+def eval_curve(seed_runs: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Eval points common to every seed: (points, mean over seeds, std over seeds, n seeds)."""
+    per_seed = [{int(r["eval_point"]): float(r["mean_return"]) for r in run["eval"]} for run in seed_runs.values()]
+    points = sorted(set.intersection(*(set(d) for d in per_seed)))
+    values = np.array([[d[p] for p in points] for d in per_seed])
+    return np.array(points), values.mean(0), values.std(0), len(per_seed)
+
+
+def episode_curve(seed_runs: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Training return (running mean over EPISODE_WINDOW episodes) against episode index,
+    over the episodes every seed reached: (episode, mean over seeds, std over seeds)."""
+    series = [np.array([float(r["return"]) for r in run["episodes"]]) for run in seed_runs.values()]
+    n = min(len(s) for s in series)
+    if n == 0:
+        return np.array([]), np.array([]), np.array([])
+    smooth = []
+    for s in series:
+        c = np.cumsum(np.insert(s[:n], 0, 0.0))
+        idx = np.arange(1, n + 1)
+        lo = np.maximum(idx - EPISODE_WINDOW, 0)
+        smooth.append((c[idx] - c[lo]) / (idx - lo))
+    smooth = np.array(smooth)
+    return np.arange(1, n + 1), smooth.mean(0), smooth.std(0)
+
+
+def make_plot(runs: dict, envs: list[str], png: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, len(envs), figsize=(6.5 * len(envs), 8.5), squeeze=False)
+    for col, env_id in enumerate(envs):
+        ax_s, ax_e = axes[0, col], axes[1, col]
+        for algo in ALGOS:
+            seed_runs = runs.get((algo, env_id))
+            if not seed_runs:
+                continue
+            partial = any(r["partial"] for r in seed_runs.values())
+            label = f"{algo} ({len(seed_runs)} seed{'s' if len(seed_runs) > 1 else ''}{', partial' if partial else ''})"
+            pts, mean, std, _ = eval_curve(seed_runs)
+            ax_s.plot(pts, mean, color=COLORS[algo], label=label, marker="." if len(pts) < 40 else None)
+            ax_s.fill_between(pts, mean - std, mean + std, color=COLORS[algo], alpha=0.2)
+            ep, emean, estd = episode_curve(seed_runs)
+            if len(ep):
+                ax_e.plot(ep, emean, color=COLORS[algo], label=label)
+                ax_e.fill_between(ep, emean - estd, emean + estd, color=COLORS[algo], alpha=0.2)
+        ax_s.set_title(f"{env_id}: deterministic evaluation return")
+        ax_s.set_xlabel("env steps")
+        ax_s.set_xscale("symlog", linthresh=1000)
+        right = ax_s.get_xlim()[1]
+        ax_s.set_xticks([0] + [10**k for k in range(3, 7) if 10**k <= right])  # no crowding near 0
+        ax_e.set_title(f"{env_id}: training return (mean of last {EPISODE_WINDOW} episodes)")
+        ax_e.set_xlabel("training episodes")
+        for ax in (ax_s, ax_e):
+            ax.set_ylabel("return (mean ± std over seeds)")
+            ax.grid(alpha=0.3)
+            ax.legend(loc="best", fontsize=8)
+        if env_id in SOLVED:
+            for ax in (ax_s, ax_e):
+                ax.axhline(SOLVED[env_id], color="k", ls=":", lw=1)
+        if env_id == "LunarLander-v3":  # early crashes go far below -500: keep the learning part readable
+            for ax in (ax_s, ax_e):
+                ax.set_ylim(bottom=max(ax.get_ylim()[0], -600))
+        if env_id in EPISODE_TARGET:
+            ax_e.axhline(EPISODE_TARGET[env_id], color="k", ls=":", lw=1)
+            ax_e.axvline(EPISODE_MARK[env_id], color="k", ls=":", lw=1)
+    fig.tight_layout()
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+
+
+def summarize(algo: str, env_id: str, seed_runs: dict) -> dict:
+    finals = [float(run["eval"][-1]["mean_return"]) for run in seed_runs.values()]
+    steps = [int(run["eval"][-1]["env_step"]) for run in seed_runs.values()]
+    n_eps = [len(run["episodes"]) for run in seed_runs.values()]
+    walls = [float(run["eval"][-1]["wall_s"]) for run in seed_runs.values()]
+    budgets = sorted({int(run["eval"][0]["budget"]) for run in seed_runs.values()})
+    partial = [s for s, r in seed_runs.items() if r["partial"]]
+    s = dict(
+        algo=algo,
+        env=env_id,
+        seeds=sorted(seed_runs),
+        partial=partial,
+        budgets=budgets,
+        steps=steps,
+        final=(np.mean(finals), np.std(finals)),
+        episodes=np.mean(n_eps),
+        wall=np.mean(walls),
+        solved=None,
+        solved_seeds=None,
+        mark=None,
+    )
+    if env_id in SOLVED:
+        pts, mean, _, _ = eval_curve(seed_runs)
+        hit = np.nonzero((mean >= SOLVED[env_id]) & (pts > 0))[0]  # not the untrained policy at step 0
+        s["solved"] = int(pts[hit[0]]) if len(hit) else None
+        per_seed = []
+        for run in seed_runs.values():
+            first = [
+                int(r["eval_point"])
+                for r in run["eval"]
+                if float(r["mean_return"]) >= SOLVED[env_id] and int(r["eval_point"]) > 0
+            ]
+            per_seed.append(first[0] if first else None)
+        s["solved_seeds"] = per_seed
+    if env_id in EPISODE_MARK:
+        mark = EPISODE_MARK[env_id]
+        vals = []
+        for run in seed_runs.values():
+            rets = [float(r["return"]) for r in run["episodes"]]
+            if len(rets) >= mark:
+                vals.append(np.mean(rets[mark - EPISODE_WINDOW : mark]))
+        s["mark"] = (np.mean(vals), np.std(vals), len(vals)) if vals else None
+    return s
+
+
+def fmt_solved(s: dict) -> str:
+    if s["solved_seeds"] is None:
+        return "–"
+    first = f"{s['solved']:,}" if s["solved"] is not None else f"not within {max(s['steps']):,}"
+    seeds = ", ".join(f"{v:,}" if v is not None else "never" for v in s["solved_seeds"])
+    return f"{first} (per seed: {seeds})"
+
+
+def fmt_mark(s: dict, env_id: str) -> str:
+    if env_id not in EPISODE_MARK:
+        return "–"
+    if s["mark"] is None:
+        return f"not reached ({s['episodes']:.0f} episodes on average)"
+    mean, std, n = s["mark"]
+    return f"{mean:.1f} ± {std:.1f} ({n} seed{'s' if n > 1 else ''})"
+
+
+def settings_text(algo: str, env_id: str) -> str:
+    try:
+        params = hyperparams(algo, env_id)
+    except KeyError:
+        return "?"
+    params.pop("policy", None)
+    params["n_timesteps"] = f"{float(params.get('n_timesteps', 0)):.0f} (yml; the run's budget is in the table)"
+    return ", ".join(f"{k}={v}" for k, v in params.items())
+
+
+def fmt_list(values: list) -> str:
+    return "[" + ", ".join(f"{v:,}" if v is not None else "never" for v in values) + "]"
+
+
+def targets(summaries: dict, summaries_runs: dict) -> list[str]:
+    lines = []
+    # CartPole: solved in fewer env steps than the zoo's DQN, read two ways
+    dqn = summaries.get(("dqn", "CartPole-v1"))
+    for algo in ("bdpi", "bdpi-light"):
+        s = summaries.get((algo, "CartPole-v1"))
+        name = f"`{algo}`" + (" (shipped defaults)" if algo == "bdpi" else f" ({LIGHT})")
+        head = f"- CartPole-v1, {name} solved (eval return ≥ 475) in fewer env steps than the zoo's DQN"
+        if s is None or dqn is None:
+            lines.append(head + ": **not measured**.")
+            continue
+        # (a) per seed: the first evaluation point of each seed with a mean return >= 475
+        mine = [v for v in s["solved_seeds"] if v is not None]
+        theirs = [v for v in dqn["solved_seeds"] if v is not None]
+        seeds_txt = (
+            f"{algo} seeds first at {fmt_list(s['solved_seeds'])}, DQN seeds at "
+            f"{fmt_list(dqn['solved_seeds'])} env steps"
+        )
+        if len(mine) < len(s["solved_seeds"]):
+            verdict = "**not met**" if mine else "**not met** (no seed solved)"
+        elif not theirs or max(mine) < min(theirs):
+            verdict = "**met**, every seed before any DQN seed"
+        elif np.median(mine) < np.median(theirs) and len(theirs) == len(dqn["solved_seeds"]):
+            verdict = "**met** on the median seed"
+        else:
+            verdict = "**not met**"
+        lines.append(
+            head + f", (a) seed by seed: {verdict}: {seeds_txt} ({len(s['seeds'])} vs {len(dqn['seeds'])} seeds)."
+        )
+        # (b) on the mean curve: the first evaluation point where the mean over seeds is >= 475
+        if s["solved"] is None:
+            pts, mean, _, _ = eval_curve(summaries_runs[(algo, "CartPole-v1")])
+            verdict = (
+                f"**not met** within the {max(s['steps']):,}-step budget: the mean over seeds peaks at "
+                f"{mean.max():.1f} (at {int(pts[mean.argmax()]):,} steps) and ends at {s['final'][0]:.1f}, "
+                "because a solved seed does not stay at 500 in every evaluation"
+            )
+        elif dqn["solved"] is None or s["solved"] < dqn["solved"]:
+            dqn_txt = f"{dqn['solved']:,}" if dqn["solved"] is not None else f"not within {max(dqn['steps']):,}"
+            verdict = f"**met**: {algo} at {s['solved']:,} env steps, DQN at {dqn_txt}"
+        else:
+            verdict = f"**not met**: {algo} at {s['solved']:,} env steps, DQN at {dqn['solved']:,}"
+        dqn_txt = f"{dqn['solved']:,}" if dqn["solved"] is not None else "never"
+        lines.append(f"  (b) on the mean over seeds: {verdict} (DQN's mean curve first ≥ 475 at {dqn_txt}).")
+    for algo in ("bdpi", "bdpi-light"):
+        s = summaries.get((algo, "LunarLander-v3"))
+        name = f"`{algo}`" + (" (shipped ECML settings)" if algo == "bdpi" else f" ({LIGHT})")
+        head = f"- LunarLander-v3, {name} mean training return ≥ +150 by 300 episodes: "
+        if s is None:
+            lines.append(head + "**not measured**.")
+        elif s["mark"] is None:
+            lines.append(
+                head + f"**not measured** (partial: {s['episodes']:.0f} episodes on average within "
+                f"{max(s['steps']):,} env steps, {len(s['seeds'])} seed(s); last eval "
+                f"{s['final'][0]:.1f})."
+            )
+        else:
+            mean, _, n = s["mark"]
+            lines.append(head + ("**met**" if mean >= 150 else "**not met**") + f": {mean:.1f} ({n} seed(s)).")
+    return lines
+
+
+def write_report(args: argparse.Namespace) -> None:
+    import stable_baselines3
+    import torch
+
+    runs = load_runs(args.out)
+    log = args.out / "sample_efficiency_invocations.csv"
+    invocations = read_csv(log) if log.exists() else []
+    envs = [e for e in ENVS if any(k[1] == e for k in runs)] + sorted({k[1] for k in runs} - set(ENVS))
+    make_plot(runs, envs, args.png)
+    summaries = {k: summarize(*k, v) for k, v in runs.items()}
+    total_run_s = sum(float(r["eval"][-1]["wall_s"]) for v in runs.values() for r in v.values())
+    try:
+        cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
+    except (OSError, StopIteration):
+        cpu = platform.processor() or "?"
+    lines = [
+        "<!-- generated by benchmarks/sample_efficiency.py; do not edit by hand -->",
+        "# Sample efficiency: BDPI, DQN and PPO",
+        "",
+        "![sample efficiency](_static/sample_efficiency.png)",
+        "",
+        "Top: deterministic evaluation return (separate env, "
+        f"{args.eval_episodes} episodes per point) against env steps. Bottom: training return (Monitor, mean of "
+        f"the last {EPISODE_WINDOW} episodes) against training episodes, over the episodes every seed reached. "
+        "Lines are the mean over seeds, bands ± one standard deviation over seeds. The env-step axis is linear up "
+        "to 1,000 and logarithmic above; LunarLander's return axis is cut at −600 (early crashes go lower).",
+        "",
+        "## Targets",
+        "",
+        *targets(summaries, runs),
+        "",
+        "## Table",
+        "",
+        "| algo | env | seeds | budget (env steps) | training episodes (mean) | final eval return | "
+        "first env step with mean eval ≥ 475 | mean training return at episode 300 (eps 291–300) | wall per run (s) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for env_id in envs:
+        for algo in ALGOS:
+            s = summaries.get((algo, env_id))
+            if s is None:
+                continue
+            seeds = ", ".join(str(x) for x in s["seeds"])
+            if s["partial"]:
+                seeds += f" (partial: {', '.join(str(x) for x in s['partial'])}, stopped at {min(s['steps']):,})"
+            budget = "/".join(f"{b:,}" for b in s["budgets"])
+            lines.append(
+                f"| {algo} | {env_id} | {seeds} | {budget} | {s['episodes']:.0f} | "
+                f"{s['final'][0]:.1f} ± {s['final'][1]:.1f} | {fmt_solved(s)} | {fmt_mark(s, env_id)} | "
+                f"{s['wall']:.0f} |"
+            )
+    lines += [
+        "",
+        "Final eval return: the last evaluation point of each seed (mean over its episodes), then mean ± std "
+        "over seeds. First env step: the first evaluation point at which the mean over seeds reaches 475 (its "
+        "resolution is the evaluation interval; the untrained policy at step 0 does not count, a deterministic "
+        "random network sometimes balances CartPole); per seed in brackets. Wall per run includes the evaluations.",
+        "",
+        "## Settings",
+        "",
+        "- `dqn`, `ppo`: rl-zoo3's tuned entries (installed `rl_zoo3/hyperparams/{dqn,ppo}.yml`), schedules "
+        "converted with rl-zoo3's `ExperimentManager._preprocess_schedules`; a `lin_` schedule runs linearly over "
+        "the budget of the run (so over the capped budget where the budget is below the zoo's n_timesteps).",
+        "- `bdpi`: this project's `hyperparams/bdpi.yml` as shipped.",
+        f"- `bdpi-light`: the `bdpi` entry with {LIGHT}.",
+        "",
+    ]
+    for env_id in envs:
+        for algo in ALGOS:
+            if (algo, env_id) in summaries:
+                lines.append(f"- `{algo}` on {env_id}: {settings_text(algo, env_id)}")
+    lines += [
+        "",
+        "## How it was run",
+        "",
+        "- Commands (`benchmarks/results/sample_efficiency_invocations.csv`; a later call skips the runs an "
+        "earlier one finished):",
+        *[
+            f"  - `{r['command']}` ({r['started']}, {r['runs']} runs, "
+            + (f"wall time {float(r['wall_s']) / 60:.1f} min)" if r["wall_s"] else "stopped before the end)")
+            for r in invocations
+        ],
+        f"- Machine: {cpu}, {os.cpu_count()} cores, no GPU; Python {platform.python_version()}, torch "
+        f"{torch.__version__} (1 thread per run), stable-baselines3 {stable_baselines3.__version__}, "
+        f"{', '.join(sorted({r['jobs'] for r in invocations})) or args.jobs} runs at once.",
+        f"- Wall time of the invocations that ran to the end: "
+        f"{sum(float(r['wall_s']) for r in invocations if r['wall_s']) / 60:.1f} min.",
+        f"- Sum of the per-run wall times over all runs in the table: {total_run_s / 60:.1f} min.",
+        "- Raw data: `benchmarks/results/sample_efficiency__*__eval.csv` (one row per evaluation point) and "
+        "`...__episodes.csv` (one row per training episode); `...partial.csv` marks a run that was stopped.",
+    ]
+    if args.note:
+        lines += ["", "## Notes", "", *[f"- {n}" for n in args.note]]
+    args.md.parent.mkdir(parents=True, exist_ok=True)
+    args.md.write_text("\n".join(line for line in lines if line is not None) + "\n")
+    print(f"wrote {args.png} and {args.md}")
+
+
+# --------------------------------------------------------------------------- main
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    command = "python benchmarks/sample_efficiency.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
+    args.out.mkdir(parents=True, exist_ok=True)
+    start = time.time()
+    if not args.report_only:
+        jobs = []
+        for env_id in args.envs:
+            for algo in args.algos:
+                _, _, default_steps = model_kwargs(algo, env_id)
+                budget = per_run_value(args.steps, algo, env_id, default_steps)
+                eval_freq = per_run_value(args.eval_freq, algo, env_id, 10_000)
+                for seed in range(per_run_value(args.seeds, algo, env_id, 3)):
+                    job = dict(
+                        algo=algo,
+                        env=env_id,
+                        seed=seed,
+                        budget=budget,
+                        eval_freq=eval_freq,
+                        eval_episodes=args.eval_episodes,
+                        out=str(args.out),
+                    )
+                    if finished(job):
+                        print(f"skip {algo} {env_id} s{seed}: finished with budget {budget}")
+                    else:
+                        jobs.append(job)
+        # env by env in --envs order (the first env's comparison is complete first if a call is stopped),
+        # within an env the longest first (rough env steps/s on one core), so that short runs fill the gaps
+        jobs.sort(key=lambda j: (args.envs.index(j["env"]), -j["budget"] / RATE.get((j["algo"], j["env"]), 1000.0)))
+        log = args.out / "sample_efficiency_invocations.csv"
+        invocations = read_csv(log) if log.exists() else []
+        row = dict(
+            started=time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(start)),
+            command=command,
+            jobs=args.jobs,
+            runs=len(jobs),
+            wall_s="",
+        )  # wall_s stays empty if the call is stopped
+        write_csv(log, INVOCATION_FIELDS, invocations + [row])
+        if jobs:
+            with mp.get_context("spawn").Pool(args.jobs, maxtasksperchild=1) as pool:
+                for res in pool.imap_unordered(train_one, jobs):
+                    print(
+                        f"done {res['algo']} {res['env']} s{res['seed']}: {res['wall_s']:.0f} s, "
+                        f"{res['episodes']} episodes",
+                        flush=True,
+                    )
+        row["wall_s"] = f"{time.time() - start:.0f}"
+        write_csv(log, INVOCATION_FIELDS, invocations + [row])
+    write_report(args)
+
+
+if __name__ == "__main__":
+    main()

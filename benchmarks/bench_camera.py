@@ -1,0 +1,59 @@
+"""BDPI training throughput on the e-puck camera at the seed paper's camera settings.
+
+    python benchmarks/bench_camera.py [--steps 40]
+
+16 critics, minibatches of 256, 1 critic and 1 actor epoch, CnnPolicy on 48x64 RGB frames,
+with the NatureCNN encoder (the paper's kind of network) and with the parameter-free
+PooledImageExtractor (a 12x16 thumbnail). The bare env step rate is printed as the baseline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+
+import gymnasium as gym
+import torch as th
+
+import epuck_gym  # noqa: F401  (registers the environments)
+from sb3_bdpi import BDPI
+from sb3_bdpi.common.torch_layers import PooledImageExtractor
+
+PAPER_CAMERA = dict(n_critics=16, batch_size=256, critic_epochs=1, actor_epochs=1, learning_rate=1e-6)
+ENCODERS = {
+    "NatureCNN": dict(net_arch=[100]),
+    "PooledImageExtractor 12x16": dict(net_arch=[100], features_extractor_class=PooledImageExtractor),
+}
+
+
+def env_steps_per_second(n: int = 2000) -> float:
+    env = gym.make("EpuckCamera-v0")
+    env.reset(seed=0)
+    start = time.perf_counter()
+    for _ in range(n):
+        env.step(env.action_space.sample())
+    env.close()
+    return n / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=40, help="timed env steps per encoder")
+    args = parser.parse_args()
+    warnings.filterwarnings("ignore")
+    print(f"torch {th.__version__}, {th.get_num_threads()} threads")
+    print(f"{'variant':<30}{'env steps/s':>12}")
+    print(f"{'env alone (random actions)':<30}{env_steps_per_second():>12.0f}")
+    for name, policy_kwargs in ENCODERS.items():
+        model = BDPI(
+            "CnnPolicy", "EpuckCamera-v0", buffer_size=5000, policy_kwargs=policy_kwargs, seed=0, **PAPER_CAMERA
+        )
+        model.learn(model.learning_starts + 10)  # fill the buffer past learning_starts
+        start = time.perf_counter()
+        model.learn(args.steps, reset_num_timesteps=False)
+        print(f"{'BDPI, ' + name:<30}{args.steps / (time.perf_counter() - start):>12.2f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -3,8 +3,9 @@
     python benchmarks/bench_camera.py [--steps 40]
 
 16 critics, minibatches of 256, 1 critic and 1 actor epoch, CnnPolicy on 48x64 RGB frames,
-with the NatureCNN encoder (the paper's kind of network) and with the parameter-free
-PooledImageExtractor (a 12x16 thumbnail). The bare env step rate is printed as the baseline.
+with the NatureCNN encoder (the paper's kind of network), with the parameter-free
+PooledImageExtractor (a 12x16 thumbnail of the 64x48 frame), and with a 16x12 camera whose
+pixels are the features. The bare env step rate (64x48) is printed as the baseline.
 """
 
 from __future__ import annotations
@@ -15,15 +16,18 @@ import warnings
 
 import gymnasium as gym
 import torch as th
+from stable_baselines3.common.torch_layers import FlattenExtractor
 
 import epuck_gym  # noqa: F401  (registers the environments)
 from sb3_bdpi import BDPI
 from sb3_bdpi.common.torch_layers import PooledImageExtractor
 
 PAPER_CAMERA = dict(n_critics=16, batch_size=256, critic_epochs=1, actor_epochs=1, learning_rate=1e-6)
+# (camera resolution width x height, policy_kwargs)
 ENCODERS = {
-    "NatureCNN": dict(net_arch=[100]),
-    "PooledImageExtractor 12x16": dict(net_arch=[100], features_extractor_class=PooledImageExtractor),
+    "NatureCNN": ((64, 48), dict(net_arch=[100])),
+    "PooledImageExtractor 12x16": ((64, 48), dict(net_arch=[100], features_extractor_class=PooledImageExtractor)),
+    "16x12 camera, flattened": ((16, 12), dict(net_arch=[100], features_extractor_class=FlattenExtractor)),
 }
 
 
@@ -45,10 +49,9 @@ def main() -> None:
     print(f"torch {th.__version__}, {th.get_num_threads()} threads")
     print(f"{'variant':<30}{'env steps/s':>12}")
     print(f"{'env alone (random actions)':<30}{env_steps_per_second():>12.0f}")
-    for name, policy_kwargs in ENCODERS.items():
-        model = BDPI(
-            "CnnPolicy", "EpuckCamera-v0", buffer_size=5000, policy_kwargs=policy_kwargs, seed=0, **PAPER_CAMERA
-        )
+    for name, ((width, height), policy_kwargs) in ENCODERS.items():
+        env = gym.make("EpuckCamera-v0", camera_width=width, camera_height=height)
+        model = BDPI("CnnPolicy", env, buffer_size=5000, policy_kwargs=policy_kwargs, seed=0, **PAPER_CAMERA)
         model.learn(model.learning_starts + 10)  # fill the buffer past learning_starts
         start = time.perf_counter()
         model.learn(args.steps, reset_num_timesteps=False)

@@ -11,10 +11,10 @@ configurations; up to ``--jobs`` run in parallel; finished runs are skipped, so 
 experiment resumes where it stopped. The zoo's evaluation (``eval/mean_reward``,
 ``evaluations.npz``) is the camera policy alone, i.e. its deployment return.
 
-CPU profile (the default): the camera policies read a fixed 12x16 thumbnail of each frame
-(:class:`~sb3_bdpi.common.torch_layers.PooledImageExtractor`) instead of NatureCNN, which at
-the paper's 16 critics x 256 transitions costs ~2 s per env step on 2 cores; ``--cnn`` keeps
-NatureCNN.
+CPU profile (the default): the camera renders 16x12 frames whose pixels are the policy's
+features (an MLP per critic), instead of 64x48 frames through NatureCNN, which at the paper's
+16 critics x 256 transitions costs ~2 s per env step on 2 cores (``benchmarks/bench_camera.py``:
+31 vs 0.6 env steps/s); ``--cnn`` keeps NatureCNN on 64x48.
 """
 
 from __future__ import annotations
@@ -32,7 +32,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 PROXIMITY, CAMERA = "EpuckProximity-v0", "EpuckCamera-v0"
-POOLED = "dict(net_arch=[100], features_extractor_class='sb3_bdpi.common.torch_layers:PooledImageExtractor')"
+# CPU profile of the camera runs: a 16x12 camera, its pixels flattened into each network
+CPU_CAMERA_KWARGS = ["camera_width:16", "camera_height:12"]
+CPU_CAMERA_POLICY = (
+    "dict(net_arch=[100], features_extractor_class='stable_baselines3.common.torch_layers:FlattenExtractor')"
+)
 # Tiny settings of the quick profile: every code path, in minutes
 QUICK_PARAMS = [
     "n_critics:2",
@@ -85,8 +89,10 @@ class Run:
 
 def zoo_command(run: Run, steps: int, eval_freq: int, eval_episodes: int, quick: bool, cnn: bool) -> list[str]:
     params: list[str] = []
+    env_kwargs = ["max_episode_steps:100"] if quick else []
     if run.setting.env == CAMERA and not cnn:
-        params.append(f"policy_kwargs:{POOLED!r}")
+        params.append(f"policy_kwargs:{CPU_CAMERA_POLICY!r}")
+        env_kwargs += CPU_CAMERA_KWARGS
     if quick:
         params += QUICK_PARAMS
     if run.setting.advised:
@@ -119,8 +125,8 @@ def zoo_command(run: Run, steps: int, eval_freq: int, eval_episodes: int, quick:
         "--verbose",
         "0",
     ]
-    if quick:
-        command += ["--env-kwargs", "max_episode_steps:100"]
+    if env_kwargs:
+        command += ["--env-kwargs", *env_kwargs]
     return command + ["-params", *params] if params else command
 
 
@@ -163,7 +169,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--eval-episodes", type=int, default=3)
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="runs in parallel")
     parser.add_argument("--quick", action="store_true", help="tiny budgets and settings, one seed: for CI")
-    parser.add_argument("--cnn", action="store_true", help="NatureCNN camera encoder (the paper's kind; slow)")
+    parser.add_argument("--cnn", action="store_true", help="64x48 camera and NatureCNN (the paper's kind; slow)")
     parser.add_argument("--results-md", type=Path, default=None, help="where to write the report (default OUT)")
     args = parser.parse_args(argv)
     if args.quick:

@@ -30,5 +30,10 @@ def test_quick_profile_runs_all_five_settings_and_resumes(tmp_path):
     config = (out / "runs" / "camera_acting" / "seed0" / "bdpi" / "EpuckCamera-v0_1" / "EpuckCamera-v0").glob("*.yml")
     assert any("proximity" in p.read_text() and "best_model.zip" in p.read_text() for p in config)
 
-    again = subprocess.run(command, check=True, cwd=tmp_path, capture_output=True, text=True)
+    report_md = tmp_path / "docs" / "results.md"
+    again = subprocess.run(
+        [*command, "--results-md", str(report_md)], check=True, cwd=tmp_path, capture_output=True, text=True
+    )
     assert again.stdout.count("(finished)") == 5  # resumable: nothing is run twice
+    assert "![training and deployment returns](results.png)" in report_md.read_text()
+    assert (report_md.parent / "results.png").stat().st_size > 10_000  # the figure travels with the report

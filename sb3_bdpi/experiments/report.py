@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
-import os
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -130,6 +130,11 @@ def write(runs: list[Any], out: Path, results_md: Path, command: str, machine: s
     write_csv(runs, out / "curves.csv")
     figure = out / "paper.png"
     plot(runs, figure)
+    # The report shows a copy of the figure next to it, so that it renders wherever it is written
+    results_md.parent.mkdir(parents=True, exist_ok=True)
+    shown = figure if results_md.parent.resolve() == out.resolve() else results_md.with_name(f"{results_md.stem}.png")
+    if shown != figure:
+        shutil.copyfile(figure, shown)
     summary = summarise(runs)
     run_walls = sum(json.loads((r.folder / "finished.json").read_text())["wall_s"] for r in runs)
     seeds = len({r.seed for r in runs})
@@ -141,7 +146,7 @@ def write(runs: list[Any], out: Path, results_md: Path, command: str, machine: s
     lines = [
         "# Results: the paper's experiment",
         "",
-        f"![training and deployment returns]({os.path.relpath(figure.resolve(), results_md.parent.resolve())})",
+        f"![training and deployment returns]({shown.name})",
         "",
         f"Command: `{command}`  ",
         f"Machine: {machine}. Wall time: {wall:.0f} s for this invocation, {run_walls:.0f} s summed over the "
@@ -163,6 +168,5 @@ def write(runs: list[Any], out: Path, results_md: Path, command: str, machine: s
         ranking_statement(summary),
         "",
     ]
-    results_md.parent.mkdir(parents=True, exist_ok=True)
     results_md.write_text("\n".join(lines))
     print(f"wrote {out / 'curves.csv'}, {figure} and {results_md}")

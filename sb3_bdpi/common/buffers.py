@@ -72,7 +72,3 @@ class AdvisedDictReplayBuffer(_AdviceStorage, DictReplayBuffer):
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self._init_advice()
-
-
-def stores_advice(buffer: Any) -> bool:
-    return isinstance(buffer, _AdviceStorage)

@@ -6,7 +6,9 @@
 For each setting it prints env steps/s of ``model.learn`` (after the warm-up, with one
 training epoch per env step) for:
 
-- ``batched``: sb3_bdpi's BDPI, the critic ensemble as one batched tensor computation;
+- ``batched``: sb3_bdpi's BDPI, the critic ensemble as one batched tensor computation, with
+  the hand-written gradients of ``sb3_bdpi.bdpi.regression``;
+- ``autograd``: the same batched update with its gradients from autograd;
 - ``naive loop``: the same update with the critics as separate networks trained one at a
   time in a Python loop (the reference implementation's structure), kept here as the baseline;
 - ``SB3 DQN``: DQN with one gradient step per env step (train_freq=1, gradient_steps=1).
@@ -26,6 +28,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from sb3_bdpi import BDPI
+from sb3_bdpi.bdpi import regression
 from sb3_bdpi.bdpi.targets import critic_target
 
 SETTINGS = {
@@ -49,8 +52,8 @@ class NaiveLoopBDPI(BDPI):
                 layers: list[nn.Module] = []
                 for j, layer in enumerate(slot.layers):
                     linear = nn.Linear(layer.in_features, layer.out_features)
-                    linear.weight.data.copy_(layer.weight.data[i].T)
-                    linear.bias.data.copy_(layer.bias.data[i, 0])
+                    linear.weight.data.copy_(layer.weight.data[i])
+                    linear.bias.data.copy_(layer.bias.data[i, :, 0])
                     layers.append(linear)
                     if j < len(slot.layers) - 1:
                         layers.append(copy.deepcopy(slot.activation))
@@ -90,6 +93,17 @@ class NaiveLoopBDPI(BDPI):
         return loss.item(), th.stack(q_a_all)
 
 
+class AutogradBDPI(BDPI):
+    """The same batched update, its gradients through autograd instead of written out."""
+
+    def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+        hand_written, regression._ACTIVATIONS = regression._ACTIVATIONS, {}
+        try:
+            super().train(gradient_steps, batch_size)
+        finally:
+            regression._ACTIVATIONS = hand_written
+
+
 def steps_per_second(model, steps: int) -> float:
     model.learn(model.learning_starts + 10)  # warm-up: fill the buffer past learning_starts
     start = time.perf_counter()
@@ -114,6 +128,7 @@ def main() -> None:
         env, kw = setting["env"], setting["kwargs"]
         for variant, make in (
             ("batched", lambda env=env, kw=kw: BDPI("MlpPolicy", env, seed=0, **kw)),
+            ("autograd", lambda env=env, kw=kw: AutogradBDPI("MlpPolicy", env, seed=0, **kw)),
             ("naive loop", lambda env=env, kw=kw: NaiveLoopBDPI("MlpPolicy", env, seed=0, **kw)),
             (
                 "SB3 DQN",
@@ -125,6 +140,7 @@ def main() -> None:
             ratio = results[variant] / results["naive loop"] if "naive loop" in results else float("nan")
             print(f"{name:<13}{variant:<14}{results[variant]:>12.1f}{ratio:>10.2f}", flush=True)
         print(f"{name:<13}{'batched/naive':<14}{results['batched'] / results['naive loop']:>12.2f}x")
+        print(f"{name:<13}{'batched/autog.':<14}{results['batched'] / results['autograd']:>12.2f}x")
 
 
 if __name__ == "__main__":

@@ -14,9 +14,9 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import get_schedule_fn, update_learning_rate
-from torch.nn import functional as F
 
 from sb3_bdpi.bdpi.policies import BDPIPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
+from sb3_bdpi.bdpi.regression import EnsembleRegression, SoftmaxRegression
 from sb3_bdpi.bdpi.targets import actor_target, critic_target, policy_shaping
 from sb3_bdpi.common.advisor import check_advice, is_spec, make_advisor
 from sb3_bdpi.common.buffers import AdvisedDictReplayBuffer, AdvisedReplayBuffer
@@ -375,35 +375,32 @@ class BDPI(OffPolicyAlgorithm):
     ) -> tuple[float, th.Tensor]:
         """N_t iterations of: swap Q^A and Q^B, target (Eq. 1-2), fit Q^A for ``critic_epochs``."""
         critic, optimizer, policy = self.policy.critic, self.policy.critic_optimizer, self.policy
-        fixed_features = fixed_next_features = None
-        if not policy.critic_features_trainable:  # e.g. Flatten: the features never change
-            with th.no_grad():
-                fixed_features, fixed_next_features = (
-                    policy.critic_features(obs, True),
-                    policy.critic_features(next_obs, True),
-                )
-        for _ in range(self.n_critic_iterations):
-            critic.swap()
-            for epoch in range(self.critic_epochs):
-                features = policy.critic_features(obs, True) if fixed_features is None else fixed_features
-                q_a = critic(features)
-                if epoch == 0:  # the target of this iteration, from Q^A_k and Q^B_k (Eq. 1-2)
-                    with th.no_grad():
-                        next_features = (
-                            policy.critic_features(next_obs, True) if fixed_features is None else fixed_next_features
-                        )
-                        q_next = critic.forward_a_b(next_features)  # (2, N_c, B, |A|): Q^A, Q^B on s'
-                        target = critic_target(
-                            q_a.detach(), q_next, actions, rewards, dones, self.gamma, self.critic_alpha
-                        )
-                # Each critic fits its own MSE; summing keeps every critic's gradient its own
-                loss = F.mse_loss(q_a, target, reduction="none").mean(dim=(1, 2)).sum()
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                optimizer.step()
-
+        trainable = policy.critic_features_trainable  # False for e.g. Flatten: features never change
         with th.no_grad():
-            q_a = critic(policy.critic_features(obs, True) if fixed_features is None else fixed_features)
+            features, next_features = policy.critic_features(obs, True), policy.critic_features(next_obs, True)
+        for iteration in range(self.n_critic_iterations):
+            critic.swap()
+            with th.no_grad():  # the target of this iteration, from Q^A_k and Q^B_k (Eq. 1-2)
+                if trainable and iteration > 0:  # the extractor has learnt since
+                    features, next_features = policy.critic_features(obs, True), policy.critic_features(next_obs, True)
+                q_next = critic.forward_a_b(next_features)  # (2, N_c, B, |A|): Q^A, Q^B on s'
+                target = critic_target(critic(features), q_next, actions, rewards, dones, self.gamma, self.critic_alpha)
+                target_t = target.transpose(1, 2).contiguous()  # feature-major, as the critics compute
+            for p in critic.q_b.parameters():  # only Q^A learns; Adam skips parameters without gradient
+                p.grad = None
+            # Each critic fits its own MSE; their sum keeps every critic's gradient its own
+            regression = EnsembleRegression(critic.q_a.params, critic.q_a.activation, target_t)
+            for epoch in range(self.critic_epochs):
+                last = epoch == self.critic_epochs - 1
+                if trainable:  # through the shared features extractor too
+                    critic.features_extractor.zero_grad(set_to_none=True)
+                    features = policy.critic_features(obs, True)
+                loss, grad_x = regression.gradients(features.detach().transpose(1, 2), trainable, with_loss=last)
+                if trainable:
+                    features.backward(grad_x.transpose(1, 2))
+                optimizer.step()
+        with th.no_grad():
+            q_a = critic(policy.critic_features(obs, True) if trainable else features)
         return loss.item() / self.n_critics, q_a
 
     def _train_actor(self, obs: Any, q_a: th.Tensor, advice: th.Tensor) -> tuple[float, float, float]:
@@ -414,26 +411,27 @@ class BDPI(OffPolicyAlgorithm):
         in one regression over the N_c minibatches (the batches are independent draws, so a
         state rarely appears in two of them).
         """
-        shape, policy = q_a.shape, self.policy  # (N_c, B, |A|)
-        fixed = None
-        if not policy.actor_features_trainable:  # a parameter-free extractor: encode once for all epochs
-            with th.no_grad():
-                fixed = policy.actor.features_extractor(obs)
-
-        def probabilities() -> th.Tensor:
-            return policy.actor(fixed) if fixed is not None else policy.action_probabilities(obs, preprocessed=True)
-
+        shape, policy, actor = q_a.shape, self.policy, self.policy.actor  # (N_c, B, |A|)
+        trainable = policy.actor_features_trainable  # False for a parameter-free extractor
         with th.no_grad():
-            pi = probabilities().view(shape)
-            target = actor_target(pi, q_a, self.actor_lambda, advice, self.learning_advice).view(-1, shape[-1])
+            features = actor.features_extractor(obs)
+            pi = actor(features).view(shape)
+            target = actor_target(pi, q_a, self.actor_lambda, advice, self.learning_advice)
+            target_t = target.view(-1, shape[-1]).t().contiguous()  # (|A|, N_c B), feature-major
             agreement = (pi.argmax(dim=-1) == advice.argmax(dim=-1)).float().mean().item()
-        for _ in range(self.actor_epochs):
-            probs = probabilities()
-            loss = F.mse_loss(probs, target)
-            policy.actor_optimizer.zero_grad(set_to_none=True)
-            loss.backward()
+        regression = SoftmaxRegression(actor.params, actor.activation, target_t)
+        for epoch in range(self.actor_epochs):
+            if trainable:
+                actor.features_extractor.zero_grad(set_to_none=True)
+                features = actor.features_extractor(obs)
+            loss, grad_x = regression.gradients(
+                features.detach().t(), trainable, with_loss=epoch == self.actor_epochs - 1
+            )
+            if trainable:
+                features.backward(grad_x.t())
             policy.actor_optimizer.step()
         with th.no_grad():
+            probs = actor(actor.features_extractor(obs) if trainable else features)
             entropy = -(probs * th.log(probs.clamp_min(1e-12))).sum(dim=-1).mean().item()
         return loss.item(), entropy, agreement
 

@@ -2,28 +2,43 @@
 
 BDPI's cost is its critic ensemble (16 critics x 2 Q-functions in the paper). Looping over
 small networks in Python is what makes the reference code slow; here the members of an
-ensemble share one weight tensor of shape (n_members, in, out) and are evaluated with a
+ensemble share one weight tensor of shape (n_members, out, in) and are evaluated with a
 single batched matrix product (``torch.baddbmm``), on CPU and CUDA alike.
+
+Activations are computed feature-major, (n_members, features, batch): the batch is the long,
+contiguous dimension of every product. With a handful of actions as outputs, this layout is
+several times faster on CPU than (n_members, batch, features) for the last layer and its
+gradients (see docs/benchmarks.md).
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import torch as th
 from torch import nn
 
+# (weight, bias) of a layer in feature-major form: (..., out, in) and (..., out, 1)
+Layer = tuple[th.Tensor, th.Tensor]
+
 
 class EnsembleLinear(nn.Module):
-    """``n_members`` independent ``nn.Linear`` layers: (n, batch, in) -> (n, batch, out)."""
+    """``n_members`` independent ``nn.Linear`` layers: (n, in, batch) -> (n, out, batch).
+
+    ``weight[i]`` is member i's ``nn.Linear`` weight (out, in); ``bias[i]`` its bias as a column.
+    """
+
+    # Version 2: weight (n, out, in) and bias (n, out, 1); version 1 stored (n, in, out), (n, 1, out)
+    _version = 2
 
     def __init__(self, n_members: int, in_features: int, out_features: int) -> None:
         super().__init__()
         self.n_members = n_members
         self.in_features = in_features
         self.out_features = out_features
-        self.weight = nn.Parameter(th.empty(n_members, in_features, out_features))
-        self.bias = nn.Parameter(th.empty(n_members, 1, out_features))
+        self.weight = nn.Parameter(th.empty(n_members, out_features, in_features))
+        self.bias = nn.Parameter(th.empty(n_members, out_features, 1))
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -32,8 +47,18 @@ class EnsembleLinear(nn.Module):
         nn.init.uniform_(self.weight, -bound, bound)
         nn.init.uniform_(self.bias, -bound, bound)
 
-    def forward(self, x: th.Tensor) -> th.Tensor:
-        return th.baddbmm(self.bias, x, self.weight)
+    def forward(self, x_t: th.Tensor) -> th.Tensor:
+        return th.baddbmm(self.bias, self.weight, x_t)
+
+    def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str, local_metadata: dict, *args: Any) -> None:
+        # Files saved before version 2 hold the transposed layout: convert rather than misread
+        # (a square hidden layer would otherwise load silently transposed). A state dict without
+        # metadata (e.g. a plain dict copy) is taken to be current.
+        if local_metadata.get("version", self._version) < 2:
+            for name in ("weight", "bias"):
+                if prefix + name in state_dict:
+                    state_dict[prefix + name] = state_dict[prefix + name].transpose(1, 2).contiguous()
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, *args)
 
     def extra_repr(self) -> str:
         return f"n_members={self.n_members}, in_features={self.in_features}, out_features={self.out_features}"
@@ -62,17 +87,34 @@ class EnsembleMLP(nn.Module):
         self.layers = nn.ModuleList(EnsembleLinear(n_members, i, o) for i, o in zip(sizes[:-1], sizes[1:]))
         self.activation = activation_fn()
 
+    @property
+    def params(self) -> list[Layer]:
+        return [(layer.weight, layer.bias) for layer in self.layers]
+
     def forward(self, x: th.Tensor) -> th.Tensor:
-        return ensemble_forward(x, [(layer.weight, layer.bias) for layer in self.layers], self.activation)
+        """(n, batch, in) -> (n, batch, out)."""
+        # The output is small (a few actions): a contiguous copy keeps later reductions over
+        # actions (argmax, gather) fast
+        return mlp_t(x.transpose(1, 2), self.params, self.activation).transpose(1, 2).contiguous()
 
 
-def ensemble_forward(x: th.Tensor, params: list[tuple[th.Tensor, th.Tensor]], activation: nn.Module) -> th.Tensor:
-    """Evaluate a stack of MLPs given as (weight, bias) pairs of shape (n, in, out), (n, 1, out)."""
+def linear_t(weight: th.Tensor, bias: th.Tensor, x_t: th.Tensor) -> th.Tensor:
+    """W x + b on feature-major inputs: (..., in, batch) -> (..., out, batch).
+
+    ``bias`` is a column (..., out, 1), or an ``nn.Linear`` bias (out,).
+    """
+    if weight.dim() == 3:
+        return th.baddbmm(bias, weight, x_t)
+    return th.addmm(bias.unsqueeze(-1) if bias.dim() == 1 else bias, weight, x_t)
+
+
+def mlp_t(x_t: th.Tensor, params: list[Layer], activation: nn.Module) -> th.Tensor:
+    """Evaluate an MLP (or a stack of them) given as feature-major (weight, bias) pairs."""
     for i, (weight, bias) in enumerate(params):
-        x = th.baddbmm(bias, x, weight)
+        x_t = linear_t(weight, bias, x_t)
         if i < len(params) - 1:
-            x = activation(x)
-    return x
+            x_t = activation(x_t)
+    return x_t
 
 
 def stacked_forward(x: th.Tensor, mlps: list[EnsembleMLP]) -> th.Tensor:
@@ -87,5 +129,5 @@ def stacked_forward(x: th.Tensor, mlps: list[EnsembleMLP]) -> th.Tensor:
         (th.cat([mlp.layers[i].weight for mlp in mlps]), th.cat([mlp.layers[i].bias for mlp in mlps]))
         for i in range(len(mlps[0].layers))
     ]
-    out = ensemble_forward(x.repeat(k, 1, 1), params, mlps[0].activation)
+    out = mlp_t(x.transpose(1, 2).repeat(k, 1, 1), params, mlps[0].activation).transpose(1, 2).contiguous()
     return out.view(k, n, *out.shape[1:])

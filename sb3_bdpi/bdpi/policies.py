@@ -18,7 +18,7 @@ from stable_baselines3.common.torch_layers import (
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_bdpi.bdpi.ensemble import EnsembleMLP, stacked_forward
+from sb3_bdpi.bdpi.ensemble import EnsembleMLP, Layer, mlp_t, stacked_forward
 
 
 class Actor(nn.Module):
@@ -34,18 +34,18 @@ class Actor(nn.Module):
         super().__init__()
         self.features_extractor = features_extractor
         self.logits = nn.Sequential(*create_mlp(features_extractor.features_dim, n_actions, net_arch, activation_fn))
+        self.activation = activation_fn()
+
+    @property
+    def params(self) -> list[Layer]:
+        """(weight, bias) of every layer of the MLP, as ``nn.Linear`` holds them."""
+        return [(layer.weight, layer.bias) for layer in self.logits if isinstance(layer, nn.Linear)]
 
     def forward(self, features: th.Tensor) -> th.Tensor:
-        return softmax_over_actions(self.logits(features))
-
-
-def softmax_over_actions(logits: th.Tensor) -> th.Tensor:
-    """Softmax over the last dimension of (n, |A|) logits.
-
-    PyTorch's CPU softmax over a short last dimension (a handful of actions) costs ~20x more
-    than over a long leading one; a transposed copy of the small logits tensor is cheaper.
-    """
-    return th.softmax(logits.t().contiguous(), dim=0).t()
+        # Feature-major, (|A|, n): PyTorch's CPU softmax over a short last dimension (a handful
+        # of actions) costs ~20x more than over a long leading one
+        logits_t = mlp_t(features.t(), self.params, self.activation)
+        return th.softmax(logits_t, dim=0).t().contiguous()
 
 
 class CriticEnsemble(nn.Module):

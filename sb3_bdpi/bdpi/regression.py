@@ -1,0 +1,158 @@
+"""Gradients of BDPI's two regressions, derived by hand.
+
+Every env step, BDPI fits Q^A of all critics (an MSE per critic, Eq. 2) and the actor (an MSE
+to its CPI target, Eq. 4-5) for ``critic_epochs`` and ``actor_epochs`` full-batch steps: 40
+gradient steps per env step at the seed paper's settings. For these small MLPs autograd's
+bookkeeping costs about as much as the arithmetic (a critic epoch: ~1.2 ms with autograd,
+~0.65 ms written out, on the 2-core machine of docs/benchmarks.md). So the forward and
+backward passes are written out here, layer by layer, in place where possible. A regression is
+set up once per target, then stepped ``epochs`` times.
+
+Gradients are written into the parameters' ``.grad``; the optimizer steps as usual. The
+gradient with respect to the input is returned, so a trainable features extractor (a CNN)
+still learns, through ``features.backward(dx)``. Activations without a derivative here fall
+back to autograd.
+
+Layout: feature-major, as in :mod:`sb3_bdpi.bdpi.ensemble`: (..., features, batch).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch as th
+from torch import nn
+
+from sb3_bdpi.bdpi.ensemble import Layer, mlp_t
+
+Activation = tuple[Callable[[th.Tensor], th.Tensor], Callable[[th.Tensor, th.Tensor], th.Tensor]]
+
+# Activations with a hand-written backward: (in-place forward, derivative from the output h)
+_ACTIVATIONS: dict[type[nn.Module], Activation] = {
+    nn.Tanh: (th.Tensor.tanh_, th.ops.aten.tanh_backward),  # grad * (1 - h^2)
+    nn.ReLU: (th.Tensor.relu_, lambda grad, h: th.ops.aten.threshold_backward(grad, h, 0.0)),  # grad * (h > 0)
+}
+
+
+def has_hand_derivative(activation: nn.Module) -> bool:
+    return type(activation) in _ACTIVATIONS
+
+
+class _Regression:
+    """Shared machinery: the forward pass, the backward pass, the autograd fallback."""
+
+    def __init__(self, params: list[Layer], activation: nn.Module, target_t: th.Tensor) -> None:
+        self.full_params, self.activation, self.target_t = params, activation, target_t
+        self.hand = has_hand_derivative(activation)
+        if not self.hand:
+            return
+        self.activation_, self.derivative = _ACTIVATIONS[type(activation)]
+        for weight, bias in params:
+            for p in (weight, bias):
+                if p.grad is None:
+                    p.grad = th.empty_like(p)
+        # nn.Linear biases (out,) as columns (out, 1), to broadcast over the batch
+        self.grads = [(w.grad, b.grad if b.dim() > 1 else b.grad.unsqueeze(-1)) for w, b in params]
+        self.params = [(w, b if b.dim() > 1 else b.unsqueeze(-1)) for w, b in params]
+        self.weights_t = [weight.transpose(-1, -2) for weight, _ in params]
+
+    @th.no_grad()
+    def gradients(
+        self, x_t: th.Tensor, input_grad: bool = False, with_loss: bool = True
+    ) -> tuple[th.Tensor | None, th.Tensor | None]:
+        """Write the gradients of the loss into the parameters' ``.grad``.
+
+        :param x_t: inputs, (n, in, batch) for an ensemble, (in, batch) for one network
+        :param input_grad: also return d loss / d x_t
+        :param with_loss: compute the loss value (skipped otherwise, it costs a few ops)
+        :return: the loss (a 0-d tensor, or None) and d loss / d x_t (or None)
+        """
+        if not self.hand:
+            return self._autograd(x_t, input_grad)
+        out, inputs = self._forward(x_t)
+        loss, grad = self._output_gradient(out, with_loss)
+        return loss, self._backward(grad, inputs, input_grad)
+
+    def _forward(self, x_t: th.Tensor) -> tuple[th.Tensor, list[th.Tensor]]:
+        """Output pre-activation and the input of every layer (kept for the backward pass)."""
+        inputs = [x_t]
+        for weight, bias in self.params[:-1]:
+            inputs.append(self.activation_(_linear(weight, bias, inputs[-1])))
+        return _linear(*self.params[-1], inputs[-1]), inputs
+
+    def _backward(self, grad: th.Tensor, inputs: list[th.Tensor], input_grad: bool) -> th.Tensor | None:
+        """Back-propagate d loss / d output through the layers, writing the gradients."""
+        for i in reversed(range(len(self.params))):
+            grad_w, grad_b = self.grads[i]
+            th.matmul(grad, inputs[i].transpose(-1, -2), out=grad_w)
+            th.sum(grad, dim=-1, keepdim=True, out=grad_b)
+            if i > 0:
+                grad = self.derivative(self.weights_t[i] @ grad, inputs[i])
+        return self.weights_t[0] @ grad if input_grad else None
+
+    def _autograd(self, x_t: th.Tensor, input_grad: bool) -> tuple[th.Tensor, th.Tensor | None]:
+        """The same loss and gradients through autograd, for any activation."""
+        with th.enable_grad():
+            x_t = x_t.detach().requires_grad_(input_grad)
+            loss = self._loss(mlp_t(x_t, self.full_params, self.activation))
+            for weight, bias in self.full_params:
+                weight.grad = bias.grad = None
+            loss.backward()
+        return loss.detach(), x_t.grad if input_grad else None
+
+    def _loss(self, out: th.Tensor) -> th.Tensor:
+        """The loss from the network's output, for autograd."""
+        raise NotImplementedError
+
+    def _output_gradient(self, out: th.Tensor, with_loss: bool) -> tuple[th.Tensor | None, th.Tensor]:
+        """The loss (if asked) and d loss / d output; ``out`` may be overwritten."""
+        raise NotImplementedError
+
+
+class EnsembleRegression(_Regression):
+    """Sum over the members of an ensemble of each member's mean squared error.
+
+    :param params: the ensemble's layers, weights (n, out, in), biases (n, out, 1)
+    :param activation: activation between layers
+    :param target_t: regression targets, (n, out, batch)
+    """
+
+    def __init__(self, params: list[Layer], activation: nn.Module, target_t: th.Tensor) -> None:
+        super().__init__(params, activation, target_t)
+        self.scale = 2.0 / (target_t.shape[1] * target_t.shape[2])  # d/dq of mean((q - t)^2) over (out, batch)
+
+    def _loss(self, out: th.Tensor) -> th.Tensor:
+        return (out - self.target_t).square().mean(dim=(1, 2)).sum()
+
+    def _output_gradient(self, out: th.Tensor, with_loss: bool) -> tuple[th.Tensor | None, th.Tensor]:
+        err = out.sub_(self.target_t)
+        loss = err.square().sum() * (self.scale / 2) if with_loss else None
+        return loss, err.mul_(self.scale)
+
+
+class SoftmaxRegression(_Regression):
+    """Mean squared error between softmax(MLP(x)) and a target distribution (the actor's fit).
+
+    :param params: the MLP's layers as ``nn.Linear`` holds them, weights (out, in), biases (out,)
+    :param activation: activation between layers
+    :param target_t: target probabilities, (n_actions, batch)
+    """
+
+    def __init__(self, params: list[Layer], activation: nn.Module, target_t: th.Tensor) -> None:
+        super().__init__(params, activation, target_t)
+        self.scale = 2.0 / target_t.numel()  # d/dp of mean((p - t)^2)
+
+    def _loss(self, out: th.Tensor) -> th.Tensor:
+        return (th.softmax(out, dim=0) - self.target_t).square().mean()
+
+    def _output_gradient(self, logits: th.Tensor, with_loss: bool) -> tuple[th.Tensor | None, th.Tensor]:
+        probs = th.softmax(logits, dim=0)
+        grad_p = probs - self.target_t
+        loss = grad_p.square().sum() * (self.scale / 2) if with_loss else None
+        grad_p.mul_(self.scale)
+        # Softmax backward: d/dz = p * (g - sum_a p_a g_a)
+        return loss, probs.mul_(grad_p - (grad_p * probs).sum(dim=0, keepdim=True))
+
+
+def _linear(weight: th.Tensor, bias: th.Tensor, x_t: th.Tensor) -> th.Tensor:
+    return th.baddbmm(bias, weight, x_t) if weight.dim() == 3 else th.addmm(bias, weight, x_t)

@@ -1,9 +1,12 @@
 """The hand-written gradients of BDPI's regressions equal autograd's, chunked or not."""
 
+import math
+
 import pytest
 import torch as th
 from torch import nn
 
+from sb3_bdpi.bdpi import regression
 from sb3_bdpi.bdpi.ensemble import EnsembleLinear, EnsembleMLP
 from sb3_bdpi.bdpi.regression import EnsembleRegression, SoftmaxRegression
 
@@ -16,7 +19,7 @@ def autograd_reference(x_t, params, activation, target_t, per_member):
         if i < len(params) - 1:
             h = activation(h)
     if not per_member:
-        h = th.softmax(h, dim=0)
+        h = th.softmax(th.maximum(h, h.amax(dim=0, keepdim=True).detach() - 40.0), dim=0)
     err = (h - target_t).square()
     loss = err.mean(dim=(1, 2)).sum() if per_member else err.mean()
     grads = th.autograd.grad(loss, [p for layer in params for p in layer] + [x_t])
@@ -60,6 +63,32 @@ def test_softmax_gradients_match_autograd(activation):
         assert th.allclose(got, want, atol=1e-6)
 
 
+def is_denormal(x):
+    return ((x != 0) & (x.abs() < th.finfo(x.dtype).tiny)).any().item()
+
+
+@pytest.mark.parametrize("activation", [nn.Tanh(), nn.ELU()], ids=["tanh", "elu-autograd"])
+def test_near_deterministic_actor_stays_out_of_denormals(activation):
+    """A CPI target decays non-greedy probabilities to ~0; float32 denormals would make every
+    product ~90x slower. Logits are bounded, and the gradients (hand or autograd) agree."""
+    th.manual_seed(0)
+    linears = [nn.Linear(3, 8), nn.Linear(8, 4)]
+    with th.no_grad():
+        linears[1].weight.mul_(200.0)  # logits hundreds apart
+    params = [(layer.weight, layer.bias) for layer in linears]
+    x_t = th.randn(3, 64)
+    target_t = th.zeros(4, 64)
+    target_t[0] = 1.0
+    target_t[1:] = 1e-40  # what (1 - lambda)^k reaches: denormal
+    probs = th.softmax(regression.bounded_logits(linears[1](th.tanh(linears[0](x_t.t()))).t()), dim=0)
+    assert probs.min() >= math.exp(-40) / 4 * 0.99 and not is_denormal(probs)
+    loss, grads = hand(SoftmaxRegression, x_t, params, activation, target_t)
+    assert not any(is_denormal(g) for g in grads)
+    _, ref_grads = autograd_reference(x_t, params, activation, target_t, per_member=False)
+    for got, want in zip(grads, ref_grads):
+        assert th.allclose(got, want, atol=1e-6)
+
+
 def test_old_ensemble_layout_loads_transposed():
     """Files saved before the feature-major layout (weight (n, in, out)) still load correctly."""
     layer = EnsembleLinear(2, 3, 3)  # square: a size check alone would not catch a transposed load
@@ -81,7 +110,6 @@ def test_training_step_matches_autograd(policy, monkeypatch):
     from stable_baselines3.common.envs import FakeImageEnv, IdentityEnv
 
     from sb3_bdpi import BDPI
-    from sb3_bdpi.bdpi import regression
     from tests.conftest import TINY
 
     def trained(hand: bool):

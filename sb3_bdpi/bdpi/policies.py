@@ -19,10 +19,12 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_bdpi.bdpi.ensemble import EnsembleMLP, Layer, mlp_t, stacked_forward
+from sb3_bdpi.bdpi.regression import bounded_logits
 
 
 class Actor(nn.Module):
-    """The policy pi(a|s): features extractor, MLP, softmax."""
+    """The policy pi(a|s): features extractor, MLP, softmax (of logits bounded to 40 below their
+    maximum, see :func:`sb3_bdpi.bdpi.regression.bounded_logits`)."""
 
     def __init__(
         self,
@@ -44,7 +46,7 @@ class Actor(nn.Module):
     def forward(self, features: th.Tensor) -> th.Tensor:
         # Feature-major, (|A|, n): PyTorch's CPU softmax over a short last dimension (a handful
         # of actions) costs ~20x more than over a long leading one
-        logits_t = mlp_t(features.t(), self.params, self.activation)
+        logits_t = bounded_logits(mlp_t(features.t(), self.params, self.activation))
         return th.softmax(logits_t, dim=0).t().contiguous()
 
 

@@ -34,6 +34,25 @@ _ACTIVATIONS: dict[type[nn.Module], Activation] = {
 }
 
 
+# The actor's logits stay within this range of their maximum: probabilities >= e^-40 / |A|
+LOGIT_RANGE = 40.0
+# Entries of the actor's output gradient below this are zeroed: their products would reach
+# float32's denormal range, and they move no weight (times a learning rate of ~1e-4)
+GRADIENT_FLUSH = 1e-20
+
+
+def bounded_logits(logits_t: th.Tensor) -> th.Tensor:
+    """Logits (|A|, n) raised to at least ``max - LOGIT_RANGE``; the bound is a constant.
+
+    BDPI's CPI target shrinks the probability of a non-greedy action geometrically, as
+    (1 - lambda)^k: after ~1,700 updates it falls below float32's smallest normal number
+    (1.2e-38), and arithmetic on such denormal numbers is ~90x slower on x86 CPUs (a training
+    run slowed from 15 to 2 env steps/s). Probabilities stay at least 4e-18 / |A|, which no
+    sampling can tell from zero; the fit flushes the tiny products of such probabilities.
+    """
+    return th.maximum(logits_t, (logits_t.amax(dim=0, keepdim=True) - LOGIT_RANGE).detach())
+
+
 def has_hand_derivative(activation: nn.Module) -> bool:
     return type(activation) in _ACTIVATIONS
 
@@ -143,15 +162,18 @@ class SoftmaxRegression(_Regression):
         self.scale = 2.0 / target_t.numel()  # d/dp of mean((p - t)^2)
 
     def _loss(self, out: th.Tensor) -> th.Tensor:
-        return (th.softmax(out, dim=0) - self.target_t).square().mean()
+        return (th.softmax(bounded_logits(out), dim=0) - self.target_t).square().mean()
 
     def _output_gradient(self, logits: th.Tensor, with_loss: bool) -> tuple[th.Tensor | None, th.Tensor]:
-        probs = th.softmax(logits, dim=0)
+        bounded = bounded_logits(logits)
+        probs = th.softmax(bounded, dim=0)
         grad_p = probs - self.target_t
         loss = grad_p.square().sum() * (self.scale / 2) if with_loss else None
         grad_p.mul_(self.scale)
-        # Softmax backward: d/dz = p * (g - sum_a p_a g_a)
-        return loss, probs.mul_(grad_p - (grad_p * probs).sum(dim=0, keepdim=True))
+        # Softmax backward: d/dz = p * (g - sum_a p_a g_a); none where the bound holds, and none
+        # so small that the backward pass would compute with denormal numbers
+        grad_z = probs.mul_(grad_p - (grad_p * probs).sum(dim=0, keepdim=True))
+        return loss, grad_z.masked_fill_((bounded != logits) | (grad_z.abs() < GRADIENT_FLUSH), 0.0)
 
 
 def _linear(weight: th.Tensor, bias: th.Tensor, x_t: th.Tensor) -> th.Tensor:

@@ -27,7 +27,7 @@ import shutil
 import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -72,6 +72,7 @@ class Run:
     seed: int
     root: Path
     args: list[str] = field(default_factory=list)
+    needs: tuple[Run, ...] = ()  # runs that must finish first (an advised run's source)
 
     @property
     def folder(self) -> Path:
@@ -146,17 +147,25 @@ def execute(run: Run, command: list[str]) -> float:
 
 
 def run_all(runs: list[Run], commands: dict[int, list[str]], jobs: int) -> None:
-    todo = [r for r in runs if not r.finished]
+    """Run what is not finished, up to ``jobs`` at a time, in the order given, each as soon as
+    the runs it needs have finished (so camera runs start while the last sources still train)."""
+    pending = [r for r in runs if not r.finished]
     for r in runs:
         if r.finished:
             print(f"skip   {r.setting.name:<16} seed {r.seed} (finished)", flush=True)
-    if not todo:
-        return
+    running: dict = {}
     with ThreadPoolExecutor(max_workers=jobs) as pool:  # each run is its own process
-        futures = {pool.submit(execute, r, commands[id(r)]): r for r in todo}
-        for future, r in futures.items():
-            wall = future.result()
-            print(f"done   {r.setting.name:<16} seed {r.seed} in {wall:.0f} s", flush=True)
+        while pending or running:
+            ready = [r for r in pending if all(need.finished for need in r.needs)]
+            for r in ready[: jobs - len(running)]:
+                pending.remove(r)
+                running[pool.submit(execute, r, commands[id(r)])] = r
+            if not running:
+                raise RuntimeError(f"{len(pending)} runs need runs that are not scheduled")
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in done:
+                r = running.pop(future)
+                print(f"done   {r.setting.name:<16} seed {r.seed} in {future.result():.0f} s", flush=True)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -181,24 +190,23 @@ def main(argv: list[str] | None = None) -> None:
     from sb3_bdpi.experiments import report  # matplotlib is only needed here
 
     start = time.perf_counter()
-    stages = []
-    for settings in (SETTINGS[:1], SETTINGS[1:]):  # the sources first, then the camera runs
-        runs, commands = [], {}
-        for setting in settings:
-            steps = args.source_steps if setting.env == PROXIMITY else args.steps
-            for seed in range(args.seeds):
-                run = Run(setting, seed, args.out)
-                steps_arg = steps if steps is not None else report.yml_steps(setting)
-                commands[id(run)] = zoo_command(
-                    run, steps_arg, args.eval_freq, args.eval_episodes, args.quick, args.cnn
-                )
-                runs.append(run)
-        run_all(runs, commands, args.jobs)
-        stages += runs
+    runs, commands = [], {}
+    sources = {seed: Run(SETTINGS[0], seed, args.out) for seed in range(args.seeds)}
+    for setting in SETTINGS:  # the sources first, then the camera runs
+        steps = args.source_steps if setting.env == PROXIMITY else args.steps
+        for seed in range(args.seeds):
+            if setting is SETTINGS[0]:
+                run = sources[seed]
+            else:
+                run = Run(setting, seed, args.out, needs=(sources[seed],) if setting.advised else ())
+            steps_arg = steps if steps is not None else report.yml_steps(setting)
+            commands[id(run)] = zoo_command(run, steps_arg, args.eval_freq, args.eval_episodes, args.quick, args.cnn)
+            runs.append(run)
+    run_all(runs, commands, args.jobs)
     wall = time.perf_counter() - start
     machine = f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
     command = "python -m sb3_bdpi.experiments.paper " + " ".join(argv if argv is not None else sys.argv[1:])
-    report.write(stages, args.out, args.results_md or args.out / "results.md", command, machine, wall)
+    report.write(runs, args.out, args.results_md or args.out / "results.md", command, machine, wall)
 
 
 if __name__ == "__main__":

@@ -32,6 +32,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 PROXIMITY, CAMERA = "EpuckProximity-v0", "EpuckCamera-v0"
+# The experiment's budget (the paper states none): 30 proximity and 20 camera episodes per run,
+# so that the 15 runs take about 1.5 hours on 2 cores; --source-steps and --steps change it
+SOURCE_STEPS, CAMERA_STEPS, EVAL_FREQ = 15_000, 10_000, 2_500
 # CPU profile of the camera runs: a 16x12 camera, its pixels flattened into each network
 CPU_CAMERA_KWARGS = ["camera_width:16", "camera_height:12"]
 CPU_CAMERA_POLICY = (
@@ -172,9 +175,11 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("results/paper"), help="output folder")
     parser.add_argument("--seeds", type=int, default=3, help="runs per setting (the paper: 3)")
-    parser.add_argument("--steps", type=int, default=None, help="env steps per camera run (default: the yml's)")
-    parser.add_argument("--source-steps", type=int, default=None, help="env steps per proximity run")
-    parser.add_argument("--eval-freq", type=int, default=5000, help="deployment evaluation every N steps")
+    parser.add_argument("--steps", type=int, default=None, help=f"env steps per camera run ({CAMERA_STEPS:,})")
+    parser.add_argument(
+        "--source-steps", type=int, default=None, help=f"env steps per proximity run ({SOURCE_STEPS:,})"
+    )
+    parser.add_argument("--eval-freq", type=int, default=EVAL_FREQ, help="deployment evaluation every N steps")
     parser.add_argument("--eval-episodes", type=int, default=3)
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="runs in parallel")
     parser.add_argument("--quick", action="store_true", help="tiny budgets and settings, one seed: for CI")
@@ -184,8 +189,9 @@ def main(argv: list[str] | None = None) -> None:
     if args.quick:
         args.seeds, args.eval_freq, args.eval_episodes = 1, 150, 1
         args.steps, args.source_steps = args.steps or 300, args.source_steps or 300
-    if args.seeds < 1 or args.jobs < 1:
-        parser.error("--seeds and --jobs must be >= 1")
+    args.steps, args.source_steps = args.steps or CAMERA_STEPS, args.source_steps or SOURCE_STEPS
+    if args.seeds < 1 or args.jobs < 1 or args.steps < 1 or args.source_steps < 1:
+        parser.error("--seeds, --jobs, --steps and --source-steps must be >= 1")
 
     from sb3_bdpi.experiments import report  # matplotlib is only needed here
 
@@ -199,8 +205,7 @@ def main(argv: list[str] | None = None) -> None:
                 run = sources[seed]
             else:
                 run = Run(setting, seed, args.out, needs=(sources[seed],) if setting.advised else ())
-            steps_arg = steps if steps is not None else report.yml_steps(setting)
-            commands[id(run)] = zoo_command(run, steps_arg, args.eval_freq, args.eval_episodes, args.quick, args.cnn)
+            commands[id(run)] = zoo_command(run, steps, args.eval_freq, args.eval_episodes, args.quick, args.cnn)
             runs.append(run)
     run_all(runs, commands, args.jobs)
     wall = time.perf_counter() - start

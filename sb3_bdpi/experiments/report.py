@@ -9,19 +9,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
-
-from sb3_bdpi.zoo import shipped_conf
 
 # Two-sided 95% Student t quantiles, by degrees of freedom (n_seeds - 1)
 T95 = {1: 12.71, 2: 4.30, 3: 3.18, 4: 2.78, 5: 2.57, 6: 2.45, 7: 2.36, 8: 2.31, 9: 2.26, 10: 2.23}
 # The paper's claim, best first
 PAPER_RANKING = ("camera_acting", "camera_both", "camera_learning", "camera")
-
-
-def yml_steps(setting: Any) -> int:
-    with open(shipped_conf(setting.conf)) as f:
-        return int(float(yaml.safe_load(f)[setting.env]["n_timesteps"]))
 
 
 def training_returns(run: Any) -> np.ndarray:

@@ -33,7 +33,7 @@ from pathlib import Path
 
 PROXIMITY, CAMERA = "EpuckProximity-v0", "EpuckCamera-v0"
 # The experiment's budget (the paper states none): 30 proximity and 20 camera episodes per run,
-# so that the 15 runs take about 1.5 hours on 2 cores; --source-steps and --steps change it
+# so that the 15 runs take about 1.7 hours on 2 cores; --source-steps and --steps change it
 SOURCE_STEPS, CAMERA_STEPS, EVAL_FREQ = 15_000, 10_000, 2_500
 # CPU profile of the camera runs: a 16x12 camera, its pixels flattened into each network
 CPU_CAMERA_KWARGS = ["camera_width:16", "camera_height:12"]

@@ -28,7 +28,7 @@ import subprocess
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 PROXIMITY, CAMERA = "EpuckProximity-v0", "EpuckCamera-v0"
@@ -74,7 +74,6 @@ class Run:
     setting: Setting
     seed: int
     root: Path
-    args: list[str] = field(default_factory=list)
     needs: tuple[Run, ...] = ()  # runs that must finish first (an advised run's source)
 
     @property
@@ -188,8 +187,9 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if args.quick:
         args.seeds, args.eval_freq, args.eval_episodes = 1, 150, 1
-        args.steps, args.source_steps = args.steps or 300, args.source_steps or 300
-    args.steps, args.source_steps = args.steps or CAMERA_STEPS, args.source_steps or SOURCE_STEPS
+    camera_steps, source_steps = (300, 300) if args.quick else (CAMERA_STEPS, SOURCE_STEPS)
+    args.steps = camera_steps if args.steps is None else args.steps
+    args.source_steps = source_steps if args.source_steps is None else args.source_steps
     if args.seeds < 1 or args.jobs < 1 or args.steps < 1 or args.source_steps < 1:
         parser.error("--seeds, --jobs, --steps and --source-steps must be >= 1")
 

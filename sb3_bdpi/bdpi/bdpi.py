@@ -15,6 +15,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import get_schedule_fn, update_learning_rate
 
+from sb3_bdpi.bdpi.optim import step_function
 from sb3_bdpi.bdpi.policies import BDPIPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
 from sb3_bdpi.bdpi.regression import EnsembleRegression, SoftmaxRegression
 from sb3_bdpi.bdpi.targets import actor_target, critic_target, policy_shaping
@@ -374,7 +375,8 @@ class BDPI(OffPolicyAlgorithm):
         dones: th.Tensor,
     ) -> tuple[float, th.Tensor]:
         """N_t iterations of: swap Q^A and Q^B, target (Eq. 1-2), fit Q^A for ``critic_epochs``."""
-        critic, optimizer, policy = self.policy.critic, self.policy.critic_optimizer, self.policy
+        critic, policy = self.policy.critic, self.policy
+        optimizer_step = step_function(policy.critic_optimizer)  # = critic_optimizer.step(), leaner
         trainable = policy.critic_features_trainable  # False for e.g. Flatten: features never change
         with th.no_grad():
             features, next_features = policy.critic_features(obs, True), policy.critic_features(next_obs, True)
@@ -398,7 +400,7 @@ class BDPI(OffPolicyAlgorithm):
                 loss, grad_x = regression.gradients(features.detach().transpose(1, 2), trainable, with_loss=last)
                 if trainable:
                     features.backward(grad_x.transpose(1, 2))
-                optimizer.step()
+                optimizer_step()
         with th.no_grad():
             q_a = critic(policy.critic_features(obs, True) if trainable else features)
         return loss.item() / self.n_critics, q_a
@@ -420,6 +422,7 @@ class BDPI(OffPolicyAlgorithm):
             target_t = target.view(-1, shape[-1]).t().contiguous()  # (|A|, N_c B), feature-major
             agreement = (pi.argmax(dim=-1) == advice.argmax(dim=-1)).float().mean().item()
         regression = SoftmaxRegression(actor.params, actor.activation, target_t)
+        optimizer_step = step_function(policy.actor_optimizer)  # = actor_optimizer.step(), leaner
         for epoch in range(self.actor_epochs):
             if trainable:
                 actor.features_extractor.zero_grad(set_to_none=True)
@@ -429,7 +432,7 @@ class BDPI(OffPolicyAlgorithm):
             )
             if trainable:
                 features.backward(grad_x.t())
-            policy.actor_optimizer.step()
+            optimizer_step()
         with th.no_grad():
             probs = actor(actor.features_extractor(obs) if trainable else features)
             entropy = -(probs * th.log(probs.clamp_min(1e-12))).sum(dim=-1).mean().item()

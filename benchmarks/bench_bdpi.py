@@ -1,17 +1,24 @@
 """Training throughput of BDPI (env steps/s), next to baselines measured in the same run.
 
     python benchmarks/bench_bdpi.py                 # CartPole defaults and ECML LunarLander settings
-    python benchmarks/bench_bdpi.py --steps 300 --settings cartpole
+    python benchmarks/bench_bdpi.py --steps 100 --rounds 5 --settings cartpole
 
 For each setting it prints env steps/s of ``model.learn`` (after the warm-up, with one
 training epoch per env step) for:
 
 - ``batched``: sb3_bdpi's BDPI, the critic ensemble as one batched tensor computation, with
-  the hand-written gradients of ``sb3_bdpi.bdpi.regression``;
-- ``autograd``: the same batched update with its gradients from autograd;
-- ``naive loop``: the same update with the critics as separate networks trained one at a
-  time in a Python loop (the reference implementation's structure), kept here as the baseline;
+  the hand-written gradients of ``sb3_bdpi.bdpi.regression`` and the lean Adam step of
+  ``sb3_bdpi.bdpi.optim``;
+- ``autograd``: the same batched update in plain PyTorch: gradients from autograd,
+  ``optimizer.step()``;
+- ``naive loop``: the same update written the straightforward way, kept here as the baseline:
+  the critics as separate networks trained one at a time in a Python loop (the reference
+  implementation's structure), the actor fitted as in ``autograd``;
 - ``SB3 DQN``: DQN with one gradient step per env step (train_freq=1, gradient_steps=1).
+
+The variants take turns: ``--rounds`` rounds, each timing every variant for ``--steps`` env
+steps (the naive loop for a fifth of them), and the median round of each variant is printed.
+On a shared machine whose speed drifts, this keeps the ratios fair.
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ from __future__ import annotations
 import argparse
 import copy
 import platform
+import statistics
 import time
 import warnings
 
@@ -28,6 +36,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from sb3_bdpi import BDPI
+from sb3_bdpi.bdpi import bdpi as bdpi_module
 from sb3_bdpi.bdpi import regression
 from sb3_bdpi.bdpi.targets import critic_target
 
@@ -39,7 +48,19 @@ SETTINGS = {
 }
 
 
-class NaiveLoopBDPI(BDPI):
+class AutogradBDPI(BDPI):
+    """The same batched update in plain PyTorch: gradients by autograd, ``optimizer.step()``."""
+
+    def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+        hand_written, regression._ACTIVATIONS = regression._ACTIVATIONS, {}
+        lean_step, bdpi_module.step_function = bdpi_module.step_function, lambda optimizer: optimizer.step
+        try:
+            super().train(gradient_steps, batch_size)
+        finally:
+            regression._ACTIVATIONS, bdpi_module.step_function = hand_written, lean_step
+
+
+class NaiveLoopBDPI(AutogradBDPI):
     """The same critic update, one small network at a time: 2 N_c modules and optimizers."""
 
     def _setup_model(self) -> None:
@@ -93,19 +114,7 @@ class NaiveLoopBDPI(BDPI):
         return loss.item(), th.stack(q_a_all)
 
 
-class AutogradBDPI(BDPI):
-    """The same batched update, its gradients through autograd instead of written out."""
-
-    def train(self, gradient_steps: int, batch_size: int = 256) -> None:
-        hand_written, regression._ACTIVATIONS = regression._ACTIVATIONS, {}
-        try:
-            super().train(gradient_steps, batch_size)
-        finally:
-            regression._ACTIVATIONS = hand_written
-
-
 def steps_per_second(model, steps: int) -> float:
-    model.learn(model.learning_starts + 10)  # warm-up: fill the buffer past learning_starts
     start = time.perf_counter()
     model.learn(steps, reset_num_timesteps=False)
     return steps / (time.perf_counter() - start)
@@ -113,7 +122,8 @@ def steps_per_second(model, steps: int) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=200, help="timed env steps per measurement")
+    parser.add_argument("--steps", type=int, default=100, help="timed env steps per variant and round")
+    parser.add_argument("--rounds", type=int, default=3, help="rounds of turns over the variants")
     parser.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=list(SETTINGS))
     args = parser.parse_args()
     warnings.filterwarnings("ignore")
@@ -121,24 +131,26 @@ def main() -> None:
         f"machine: {platform.processor() or platform.machine()}, {th.get_num_threads()} torch threads, "
         f"torch {th.__version__}, python {platform.python_version()}"
     )
-    print(f"{'setting':<13}{'variant':<14}{'env steps/s':>12}{'vs naive':>10}")
+    print(f"{'setting':<13}{'variant':<14}{'env steps/s':>12}{'vs naive':>10}{'rounds':>14}")
     for name in args.settings:
-        setting = SETTINGS[name]
-        results = {}
-        env, kw = setting["env"], setting["kwargs"]
-        for variant, make in (
-            ("batched", lambda env=env, kw=kw: BDPI("MlpPolicy", env, seed=0, **kw)),
-            ("autograd", lambda env=env, kw=kw: AutogradBDPI("MlpPolicy", env, seed=0, **kw)),
-            ("naive loop", lambda env=env, kw=kw: NaiveLoopBDPI("MlpPolicy", env, seed=0, **kw)),
-            (
-                "SB3 DQN",
-                lambda env=env: DQN("MlpPolicy", env, seed=0, learning_starts=256, train_freq=1, gradient_steps=1),
-            ),
-        ):
-            n = args.steps if variant != "naive loop" else max(20, args.steps // 5)
-            results[variant] = steps_per_second(make(), n)
-            ratio = results[variant] / results["naive loop"] if "naive loop" in results else float("nan")
-            print(f"{name:<13}{variant:<14}{results[variant]:>12.1f}{ratio:>10.2f}", flush=True)
+        env, kw = SETTINGS[name]["env"], SETTINGS[name]["kwargs"]
+        models = {
+            "batched": BDPI("MlpPolicy", env, seed=0, **kw),
+            "autograd": AutogradBDPI("MlpPolicy", env, seed=0, **kw),
+            "naive loop": NaiveLoopBDPI("MlpPolicy", env, seed=0, **kw),
+            "SB3 DQN": DQN("MlpPolicy", env, seed=0, learning_starts=256, train_freq=1, gradient_steps=1),
+        }
+        for model in models.values():
+            model.learn(model.learning_starts + 10)  # warm-up: fill the buffer past learning_starts
+        rounds: dict[str, list[float]] = {variant: [] for variant in models}
+        for _ in range(args.rounds):
+            for variant, model in models.items():
+                steps = args.steps if variant != "naive loop" else max(10, args.steps // 5)
+                rounds[variant].append(steps_per_second(model, steps))
+        results = {variant: statistics.median(rates) for variant, rates in rounds.items()}
+        for variant, rate in results.items():
+            spread = f"{min(rounds[variant]):.1f}-{max(rounds[variant]):.1f}"
+            print(f"{name:<13}{variant:<14}{rate:>12.1f}{rate / results['naive loop']:>10.2f}{spread:>14}", flush=True)
         print(f"{name:<13}{'batched/naive':<14}{results['batched'] / results['naive loop']:>12.2f}x")
         print(f"{name:<13}{'batched/autog.':<14}{results['batched'] / results['autograd']:>12.2f}x")
 

@@ -22,6 +22,7 @@ from sb3_bdpi.bdpi.targets import actor_target, critic_target, policy_shaping
 from sb3_bdpi.common.advisor import check_advice, is_spec, make_advisor
 from sb3_bdpi.common.buffers import AdvisedDictReplayBuffer, AdvisedReplayBuffer
 from sb3_bdpi.common.imports import import_object
+from sb3_bdpi.common.memory import keep_freed_memory
 
 SelfBDPI = TypeVar("SelfBDPI", bound="BDPI")
 
@@ -447,6 +448,8 @@ class BDPI(OffPolicyAlgorithm):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfBDPI:
+        if self.device.type == "cpu":  # ~10% faster training, see sb3_bdpi.common.memory
+            keep_freed_memory()
         return super().learn(
             total_timesteps=total_timesteps,
             callback=callback,

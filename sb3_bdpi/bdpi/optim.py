@@ -53,10 +53,11 @@ def step_function(optimizer: th.optim.Optimizer) -> Callable[[], None]:
 
 
 def _is_plain_fused_adam(optimizer: th.optim.Optimizer) -> bool:
+    if not hasattr(th, "_fused_adam_"):  # a private kernel: a torch without it steps as usual
+        return False
     if type(optimizer) is not th.optim.Adam or len(optimizer.param_groups) != 1:
         return False
     group = optimizer.param_groups[0]
-    devices = {p.device for p in group["params"]} | {p.dtype for p in group["params"]}
     return (
         group.get("fused") is True
         and not group.get("amsgrad")
@@ -65,5 +66,5 @@ def _is_plain_fused_adam(optimizer: th.optim.Optimizer) -> bool:
         and not group.get("capturable")
         and not group.get("decoupled_weight_decay", False)
         and not isinstance(group["lr"], th.Tensor)
-        and len(devices) == 2  # one device and one dtype, as one fused call needs
+        and len({(p.device, p.dtype) for p in group["params"]}) == 1  # one fused call covers them
     )

@@ -31,17 +31,26 @@ def hand(regression_class, x_t, params, activation, target_t):
         for p in layer:
             p.grad = None
     regression = regression_class(params, activation, target_t)
-    for _ in range(2):  # stepping twice gives the same gradients: nothing accumulates across epochs
-        loss, dx = regression.gradients(x_t, input_grad=True)
+    # Stepping again, even from other inputs, gives the new inputs' gradients: nothing
+    # accumulates across epochs and the reused buffers hold nothing stale
+    regression.gradients(th.randn_like(x_t), input_grad=True)
+    loss, dx = regression.gradients(x_t, input_grad=True)
     return loss, [p.grad.clone() for layer in params for p in layer] + [dx]
 
 
+# Narrow inputs (<= regression.NARROW_INPUT) take the [x; 1] path of the first layer
+SHAPES = pytest.mark.parametrize(
+    "n_inputs, hidden", [(3, [7, 6]), (12, [7, 6]), (3, []), (12, [])], ids=["narrow", "wide", "linear", "wide-linear"]
+)
+
+
+@SHAPES
 @pytest.mark.parametrize("activation", [nn.Tanh(), nn.ReLU(), nn.ELU()], ids=["tanh", "relu", "elu-autograd"])
-def test_ensemble_gradients_match_autograd(activation):
+def test_ensemble_gradients_match_autograd(activation, n_inputs, hidden):
     th.manual_seed(0)
-    mlp = EnsembleMLP(5, 3, 2, [7, 6])
+    mlp = EnsembleMLP(5, n_inputs, 2, hidden)
     params = mlp.params
-    x_t, target_t = th.randn(5, 3, 11), th.randn(5, 2, 11)
+    x_t, target_t = th.randn(5, n_inputs, 11), th.randn(5, 2, 11)
     loss, grads = hand(EnsembleRegression, x_t, params, activation, target_t)
     ref_loss, ref_grads = autograd_reference(x_t, params, activation, target_t, per_member=True)
     assert th.allclose(loss, ref_loss, atol=1e-6)
@@ -49,12 +58,14 @@ def test_ensemble_gradients_match_autograd(activation):
         assert th.allclose(got, want, atol=1e-6)
 
 
+@SHAPES
 @pytest.mark.parametrize("activation", [nn.Tanh(), nn.ReLU(), nn.ELU()], ids=["tanh", "relu", "elu-autograd"])
-def test_softmax_gradients_match_autograd(activation):
+def test_softmax_gradients_match_autograd(activation, n_inputs, hidden):
     th.manual_seed(0)
-    linears = [nn.Linear(3, 8), nn.Linear(8, 4)]
+    sizes = [n_inputs, *hidden, 4]
+    linears = [nn.Linear(i, o) for i, o in zip(sizes[:-1], sizes[1:])]
     params = [(layer.weight, layer.bias) for layer in linears]
-    x_t = th.randn(3, 37)
+    x_t = th.randn(n_inputs, 37)
     target_t = th.softmax(th.randn(4, 37), dim=0)
     loss, grads = hand(SoftmaxRegression, x_t, params, activation, target_t)
     ref_loss, ref_grads = autograd_reference(x_t, params, activation, target_t, per_member=False)

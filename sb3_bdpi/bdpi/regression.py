@@ -43,9 +43,9 @@ _ACTIVATIONS: dict[type[nn.Module], Activation] = {
 
 # The actor's logits stay within this range of their maximum: probabilities >= e^-40 / |A|
 LOGIT_RANGE = 40.0
-# A weight gradient with at most this many inputs (a first layer on classic-control
-# observations) is computed transposed, x @ g^T: 1.5-4x faster than g @ x^T on CPU (measured
-# in docs/benchmarks.md), while with more inputs g @ x^T is the faster one
+# A first layer with at most this many inputs (classic-control observations) has its
+# gradients computed transposed, [x; 1] g^T: 1.5-4x faster than g x^T on CPU (measured in
+# docs/benchmarks.md), while with more inputs g x^T is the faster one
 NARROW_INPUT = 8
 # Entries of the actor's output gradient below this are zeroed: their products would reach
 # float32's denormal range, and they move no weight (times a learning rate of ~1e-4)
@@ -85,16 +85,12 @@ class _Regression:
         self.grads = [(w.grad, b.grad if b.dim() > 1 else b.grad.unsqueeze(-1)) for w, b in params]
         self.params = [(w, b if b.dim() > 1 else b.unsqueeze(-1)) for w, b in params]
         self.weights_t = [weight.transpose(-1, -2) for weight, _ in params]
-        # (in, out) buffers for the weight gradients computed transposed, None for the others
-        self.grads_t = [
-            weight.new_empty(weight.shape[:-2] + weight.shape[-1:-3:-1]) if weight.shape[-1] <= NARROW_INPUT else None
-            for weight, _ in params
-        ]
         # Every epoch reuses the same activation and gradient buffers: allocating them anew
         # costs page faults (~25% of an epoch for a 16 x 100 x 256 hidden layer)
         self.hidden_buffers: list[tuple[th.Tensor, th.Tensor]] = []  # (h_i, d loss / d h_i)
         self.output_buffer: th.Tensor | None = None
         self.input_ones: th.Tensor | None = None  # [x; 1], for a narrow first layer
+        self.input_grad_t: th.Tensor | None = None  # its [dW db]^T, (..., in + 1, out)
 
     @th.no_grad()
     def gradients(
@@ -130,19 +126,24 @@ class _Regression:
         shapes = [weight.shape[:-1] + x_t.shape[-1:] for weight, _ in self.params]  # (..., out, batch)
         self.hidden_buffers = [(x_t.new_empty(shape), x_t.new_empty(shape)) for shape in shapes[:-1]]
         self.output_buffer = x_t.new_empty(shapes[-1])
-        # A narrow first layer computes W x + b as [W b] [x; 1]: one product, no broadcast of b
-        narrow = len(self.params) > 1 and x_t.shape[-2] <= NARROW_INPUT
-        self.input_ones = x_t.new_ones(x_t.shape[:-2] + (x_t.shape[-2] + 1, x_t.shape[-1])) if narrow else None
+        # A narrow first hidden layer computes W x + b as [W b] [x; 1] (one product, no broadcast
+        # of b) and its gradients as [x; 1] g^T = [dW db]^T (one product in the fast orientation)
+        self.input_ones = self.input_grad_t = None
+        if len(self.params) > 1 and x_t.shape[-2] <= NARROW_INPUT:
+            self.input_ones = x_t.new_ones(x_t.shape[:-2] + (x_t.shape[-2] + 1, x_t.shape[-1]))
+            self.input_grad_t = x_t.new_empty(x_t.shape[:-2] + (x_t.shape[-2] + 1, shapes[0][-2]))
 
     def _backward(self, grad: th.Tensor, inputs: list[th.Tensor], input_grad: bool) -> th.Tensor | None:
         """Back-propagate d loss / d output through the layers, writing the gradients."""
         for i in reversed(range(len(self.params))):
             grad_w, grad_b = self.grads[i]
-            if self.grads_t[i] is None:
-                th.matmul(grad, inputs[i].transpose(-1, -2), out=grad_w)
+            if i == 0 and self.input_grad_t is not None:
+                both_t = th.matmul(self.input_ones, grad.transpose(-1, -2), out=self.input_grad_t)
+                grad_w.copy_(both_t[..., :-1, :].transpose(-1, -2))
+                grad_b.copy_(both_t[..., -1:, :].transpose(-1, -2))
             else:
-                grad_w.copy_(th.matmul(inputs[i], grad.transpose(-1, -2), out=self.grads_t[i]).transpose(-1, -2))
-            th.sum(grad, dim=-1, keepdim=True, out=grad_b)
+                th.matmul(grad, inputs[i].transpose(-1, -2), out=grad_w)
+                th.sum(grad, dim=-1, keepdim=True, out=grad_b)
             if i > 0:  # d loss / d h_i, then through the activation that made h_i
                 grad = self.derivative(th.matmul(self.weights_t[i], grad, out=self.hidden_buffers[i - 1][1]), inputs[i])
         return self.weights_t[0] @ grad if input_grad else None

@@ -15,30 +15,35 @@ glibc = pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt is
 _CHURN = """
 import resource, sys
 import torch as th
-from sb3_bdpi.common.memory import keep_freed_memory
-print(keep_freed_memory(), file=sys.stderr)
+from sb3_bdpi.common import memory
+memory.keep_freed_memory()
 def step():
-    blocks = [th.ones(400_000 + i) for i in range(4)]  # 1.6 MB each, freed together
-for _ in range(5):
+    # 40 MB each: above glibc's largest default mmap threshold (32 MiB), so by default every
+    # such block is mapped afresh and faulted in page by page
+    blocks = [th.ones(10_000_000 + i) for i in range(2)]
+for _ in range(3):
     step()  # warm-up
 before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-for _ in range(50):
+for _ in range(20):
     step()
-print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before, memory.mmap_threshold)
 """
 
 
-def _page_faults(keep: str) -> int:
+def _page_faults(keep: str) -> tuple[int, int | None]:
     env = {**os.environ, "SB3_BDPI_KEEP_FREED_MEMORY": keep}
     out = subprocess.run([sys.executable, "-c", _CHURN], capture_output=True, text=True, env=env, check=True)
-    return int(out.stdout.strip())
+    faults, threshold = out.stdout.split()
+    return int(faults), None if threshold == "None" else int(threshold)
 
 
 @glibc
 def test_freed_blocks_are_reused_without_page_faults():
-    kept, returned = _page_faults("1"), _page_faults("0")
+    (kept, threshold), (returned, _) = _page_faults("1"), _page_faults("0")
+    if threshold is None or threshold < 64 * 2**20:
+        pytest.skip(f"this glibc takes an mmap threshold of {threshold}, too low for 40 MB blocks")
     assert kept < 20, kept  # the same heap block every time
-    assert returned > 50 * 390, returned  # glibc returned the heap's top: faulted in again
+    assert returned > 20 * 2 * 9_000, returned  # ~9,800 pages per block, faulted in every time
 
 
 @glibc

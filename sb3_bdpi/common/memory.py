@@ -23,6 +23,7 @@ MMAP_THRESHOLD = 256 * 2**20  # blocks up to this size come from the heap, reusa
 TRIM_THRESHOLD = 2**31 - 1  # free memory kept at the top of the heap (int: mallopt's type)
 
 _applied: bool | None = None  # the outcome, once tried
+mmap_threshold: int | None = None  # the mmap threshold set, once applied
 
 
 def keep_freed_memory() -> bool:
@@ -44,6 +45,10 @@ def _raise_thresholds() -> bool:
         libc = ctypes.CDLL(ctypes.util.find_library("c"))
     except OSError:
         return False
+    global mmap_threshold
     # Older glibc caps the mmap threshold at 32 MiB: then take the cap
-    mmap_ok = libc.mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD) == 1 or libc.mallopt(_M_MMAP_THRESHOLD, 32 * 2**20) == 1
-    return bool(mmap_ok and libc.mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD) == 1)
+    for threshold in (MMAP_THRESHOLD, 32 * 2**20):
+        if libc.mallopt(_M_MMAP_THRESHOLD, threshold) == 1:
+            mmap_threshold = threshold
+            return libc.mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD) == 1
+    return False

@@ -14,6 +14,8 @@ training epoch per env step) for:
 - ``naive loop``: the same update written the straightforward way, kept here as the baseline:
   the critics as separate networks trained one at a time in a Python loop (the reference
   implementation's structure), the actor fitted as in ``autograd``;
+- ``naive critics``: the critics looped as in ``naive loop``, the actor fitted as in
+  ``batched`` (the baseline of earlier releases of this benchmark, for comparison);
 - ``SB3 DQN``: DQN with one gradient step per env step (train_freq=1, gradient_steps=1).
 
 The variants take turns: ``--rounds`` rounds, each timing every variant for ``--steps`` env
@@ -60,7 +62,7 @@ class AutogradBDPI(BDPI):
             regression._ACTIVATIONS, bdpi_module.step_function = hand_written, lean_step
 
 
-class NaiveLoopBDPI(AutogradBDPI):
+class NaiveCriticsBDPI(BDPI):
     """The same critic update, one small network at a time: 2 N_c modules and optimizers."""
 
     def _setup_model(self) -> None:
@@ -114,6 +116,10 @@ class NaiveLoopBDPI(AutogradBDPI):
         return loss.item(), th.stack(q_a_all)
 
 
+class NaiveLoopBDPI(NaiveCriticsBDPI, AutogradBDPI):
+    """The naive baseline: critics one at a time, the actor fitted in plain PyTorch."""
+
+
 def steps_per_second(model, steps: int) -> float:
     start = time.perf_counter()
     model.learn(steps, reset_num_timesteps=False)
@@ -138,6 +144,7 @@ def main() -> None:
             "batched": BDPI("MlpPolicy", env, seed=0, **kw),
             "autograd": AutogradBDPI("MlpPolicy", env, seed=0, **kw),
             "naive loop": NaiveLoopBDPI("MlpPolicy", env, seed=0, **kw),
+            "naive critics": NaiveCriticsBDPI("MlpPolicy", env, seed=0, **kw),
             "SB3 DQN": DQN("MlpPolicy", env, seed=0, learning_starts=256, train_freq=1, gradient_steps=1),
         }
         for model in models.values():
@@ -145,13 +152,14 @@ def main() -> None:
         rounds: dict[str, list[float]] = {variant: [] for variant in models}
         for _ in range(args.rounds):
             for variant, model in models.items():
-                steps = args.steps if variant != "naive loop" else max(10, args.steps // 5)
+                steps = max(10, args.steps // 5) if variant.startswith("naive") else args.steps
                 rounds[variant].append(steps_per_second(model, steps))
         results = {variant: statistics.median(rates) for variant, rates in rounds.items()}
         for variant, rate in results.items():
             spread = f"{min(rounds[variant]):.1f}-{max(rounds[variant]):.1f}"
             print(f"{name:<13}{variant:<14}{rate:>12.1f}{rate / results['naive loop']:>10.2f}{spread:>14}", flush=True)
         print(f"{name:<13}{'batched/naive':<14}{results['batched'] / results['naive loop']:>12.2f}x")
+        print(f"{name:<13}{'batched/n.crit':<14}{results['batched'] / results['naive critics']:>12.2f}x")
         print(f"{name:<13}{'batched/autog.':<14}{results['batched'] / results['autograd']:>12.2f}x")
 
 

@@ -284,7 +284,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--png", type=Path, default=DEFAULT_PNG)
     p.add_argument("--md", type=Path, default=DEFAULT_MD)
     p.add_argument("--report-only", action="store_true", help="only the plot and the table, from the CSVs")
-    p.add_argument("--note", action="append", default=[], help="a line added to the table file (repeatable)")
+    p.add_argument(
+        "--note",
+        action="append",
+        default=[],
+        help="a line for the table file's notes (repeatable), after those in --out's sample_efficiency_notes.md",
+    )
     return p.parse_args(argv)
 
 
@@ -607,8 +612,13 @@ def write_report(args: argparse.Namespace) -> None:
         "- Raw data: `benchmarks/results/sample_efficiency__*__eval.csv` (one row per evaluation point) and "
         "`...__episodes.csv` (one row per training episode); `...partial.csv` marks a run that was stopped.",
     ]
-    if args.note:
-        lines += ["", "### Notes", "", *[f"- {n}" for n in args.note]]
+    # Notes on how the measurement went live in a file, so that regenerating the table keeps them
+    notes_file = args.out / "sample_efficiency_notes.md"
+    notes = notes_file.read_text().strip().splitlines() if notes_file.exists() else []
+    notes += [f"- {n}" for n in args.note]
+    if notes:
+        source = f"(kept in `{notes_file.name}` next to the CSVs)" if notes_file.exists() else None
+        lines += ["", "### Notes", "", source, *notes]
     args.md.parent.mkdir(parents=True, exist_ok=True)
     args.md.write_text("\n".join(line for line in lines if line is not None) + "\n")
     print(f"wrote {args.png} and {args.md}")

@@ -37,10 +37,13 @@ EpuckCamera-v0:
   critic_epochs: 1
   actor_epochs: 1
 
-# Untuned, to be tuned: the seed paper's proximity settings as they are.
+# The seed paper's proximity settings with gamma 0.98 (tuned by hand, docs/benchmarks.md,
+# "Sample efficiency"): over 3 seeds x 10,000 steps, the evaluations from 5,000 steps on average
+# 444 with 0.98 and 404 with 0.99; with either, 2 of 3 seeds reach >= 475 but none stays there.
 CartPole-v1:
   <<: *seed-paper-proximity
   n_timesteps: !!float 5e4
+  gamma: 0.98
 
 # ECML settings for LunarLander: 16 critics, N_t 4, 20 epochs, minibatch 256, learning rate
 # 1e-4, hidden layer of 256 units. n_timesteps is our choice (about 1,000 episodes in ECML).

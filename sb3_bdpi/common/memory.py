@@ -3,7 +3,7 @@
 Every BDPI training step allocates and frees a few dozen megabytes of activations (16 critics
 x 256 samples x 100 hidden units is 1.6 MB per layer, and the actor sees 4,096 states). glibc
 hands blocks this large back to the OS when they are freed, so the next step page-faults them
-in again: on the 2-core VM of docs/benchmarks.md, 30-440 page faults per env step and ~10% of
+in again: on the 2-core VM of docs/benchmarks.md, 27-440 page faults per env step and ~10% of
 the training time. Raising malloc's mmap and trim thresholds (``mallopt(3)``; the same thing
 ``MALLOC_MMAP_THRESHOLD_`` and ``MALLOC_TRIM_THRESHOLD_`` do when set before start) keeps them
 for reuse. The process then holds on to its peak memory until it exits.

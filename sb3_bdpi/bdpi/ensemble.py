@@ -110,12 +110,12 @@ def linear_t(weight: th.Tensor, bias: th.Tensor, x_t: th.Tensor) -> th.Tensor:
 
 # Activations applied in place when no gradient is recorded: a layer's output is fresh, and
 # a second hidden-sized tensor per layer costs page faults more than arithmetic
-_IN_PLACE = {nn.Tanh: th.Tensor.tanh_, nn.ReLU: th.Tensor.relu_}
+IN_PLACE_ACTIVATIONS = {nn.Tanh: th.Tensor.tanh_, nn.ReLU: th.Tensor.relu_}
 
 
 def mlp_t(x_t: th.Tensor, params: list[Layer], activation: nn.Module) -> th.Tensor:
     """Evaluate an MLP (or a stack of them) given as feature-major (weight, bias) pairs."""
-    activate = activation if th.is_grad_enabled() else _IN_PLACE.get(type(activation), activation)
+    activate = activation if th.is_grad_enabled() else IN_PLACE_ACTIVATIONS.get(type(activation), activation)
     for i, (weight, bias) in enumerate(params):
         x_t = linear_t(weight, bias, x_t)
         if i < len(params) - 1:

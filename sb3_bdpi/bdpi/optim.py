@@ -3,8 +3,9 @@
 BDPI steps its optimizers 40 times per env step at the seed paper's settings (20 critic and
 20 actor epochs). ``torch.optim.Adam(fused=True).step()`` spends ~30 us of Python per call
 regrouping tensors and checking options, about as long as the fused kernel itself on these
-small networks. Within a fit the parameters, their states and the options do not change, so
-:func:`step_function` gathers them once and then calls the same fused kernel directly.
+small networks. Within a fit the options do not change, so :func:`step_function` reads them
+once; each step collects the parameters that have a gradient and their states (a few list
+lookups) and calls the same fused kernel directly.
 """
 
 from __future__ import annotations

@@ -23,7 +23,7 @@ from collections.abc import Callable
 import torch as th
 from torch import nn
 
-from sb3_bdpi.bdpi.ensemble import Layer, mlp_t
+from sb3_bdpi.bdpi.ensemble import IN_PLACE_ACTIVATIONS, Layer, mlp_t
 
 Activation = tuple[Callable[[th.Tensor], th.Tensor], Callable[[th.Tensor, th.Tensor], th.Tensor]]
 
@@ -31,11 +31,11 @@ Activation = tuple[Callable[[th.Tensor], th.Tensor], Callable[[th.Tensor, th.Ten
 # output h: grad <- grad * f'(h))
 _ACTIVATIONS: dict[type[nn.Module], Activation] = {
     nn.Tanh: (
-        th.Tensor.tanh_,
+        IN_PLACE_ACTIVATIONS[nn.Tanh],
         lambda grad, h: th.ops.aten.tanh_backward.grad_input(grad, h, grad_input=grad),  # (1 - h^2)
     ),
     nn.ReLU: (
-        th.Tensor.relu_,
+        IN_PLACE_ACTIVATIONS[nn.ReLU],
         lambda grad, h: th.ops.aten.threshold_backward.grad_input(grad, h, 0.0, grad_input=grad),  # (h > 0)
     ),
 }

@@ -15,6 +15,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import get_schedule_fn, update_learning_rate
 
+from sb3_bdpi.bdpi import native
 from sb3_bdpi.bdpi.optim import step_function
 from sb3_bdpi.bdpi.policies import BDPIPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
 from sb3_bdpi.bdpi.regression import EnsembleRegression, SoftmaxRegression
@@ -388,11 +389,26 @@ class BDPI(OffPolicyAlgorithm):
                     features, next_features = policy.critic_features(obs, True), policy.critic_features(next_obs, True)
                 q_next = critic.forward_a_b(next_features)  # (2, N_c, B, |A|): Q^A, Q^B on s'
                 target = critic_target(critic(features), q_next, actions, rewards, dones, self.gamma, self.critic_alpha)
-                target_t = target.transpose(1, 2).contiguous()  # feature-major, as the critics compute
+                target_t = target.transpose(1, 2)  # feature-major, as the critics compute
             for p in critic.q_b.parameters():  # only Q^A learns; Adam skips parameters without gradient
                 p.grad = None
+            fused_loss = (
+                None
+                if trainable
+                else native.fit_ensemble(
+                    critic.q_a.params,
+                    critic.q_a.activation,
+                    features,
+                    target,
+                    policy.critic_optimizer,
+                    self.critic_epochs,
+                )
+            )
+            if fused_loss is not None:  # the same fit in one C++ pass per sample (sb3_bdpi.bdpi.native)
+                loss = th.tensor(fused_loss)
+                continue
             # Each critic fits its own MSE; their sum keeps every critic's gradient its own
-            regression = EnsembleRegression(critic.q_a.params, critic.q_a.activation, target_t)
+            regression = EnsembleRegression(critic.q_a.params, critic.q_a.activation, target_t.contiguous())
             for epoch in range(self.critic_epochs):
                 last = epoch == self.critic_epochs - 1
                 if trainable:  # through the shared features extractor too
@@ -422,6 +438,31 @@ class BDPI(OffPolicyAlgorithm):
             target = actor_target(pi, q_a, self.actor_lambda, advice, self.learning_advice)
             target_t = target.view(-1, shape[-1]).t().contiguous()  # (|A|, N_c B), feature-major
             agreement = (pi.argmax(dim=-1) == advice.argmax(dim=-1)).float().mean().item()
+        fused_loss = (
+            None
+            if trainable
+            else native.fit_softmax(
+                actor.params,
+                actor.activation,
+                features,
+                target.view(-1, shape[-1]),
+                policy.actor_optimizer,
+                self.actor_epochs,
+            )
+        )
+        if fused_loss is None:
+            loss = self._fit_actor_pytorch(obs, features, target_t)
+        else:  # the same fit in one C++ pass per sample (sb3_bdpi.bdpi.native)
+            loss = th.tensor(fused_loss)
+        with th.no_grad():
+            probs = actor(actor.features_extractor(obs) if trainable else features)
+            entropy = -(probs * th.log(probs.clamp_min(1e-12))).sum(dim=-1).mean().item()
+        return loss.item(), entropy, agreement
+
+    def _fit_actor_pytorch(self, obs: Any, features: th.Tensor, target_t: th.Tensor) -> th.Tensor:
+        """The actor's fit as tensor operations (any features extractor, network or optimizer)."""
+        policy, actor = self.policy, self.policy.actor
+        trainable = policy.actor_features_trainable
         regression = SoftmaxRegression(actor.params, actor.activation, target_t)
         optimizer_step = step_function(policy.actor_optimizer)  # = actor_optimizer.step(), leaner
         for epoch in range(self.actor_epochs):
@@ -434,10 +475,7 @@ class BDPI(OffPolicyAlgorithm):
             if trainable:
                 features.backward(grad_x.t())
             optimizer_step()
-        with th.no_grad():
-            probs = actor(actor.features_extractor(obs) if trainable else features)
-            entropy = -(probs * th.log(probs.clamp_min(1e-12))).sum(dim=-1).mean().item()
-        return loss.item(), entropy, agreement
+        return loss
 
     def learn(
         self: SelfBDPI,

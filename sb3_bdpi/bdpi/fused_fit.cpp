@@ -1,0 +1,470 @@
+// BDPI's two regressions for one-hidden-layer MLPs, fused into one pass per sample (CPU).
+//
+// Every env step BDPI fits the Q^A of all critics (Eq. 2) and the actor (Eq. 4-5) for 20
+// epochs each. Written as tensor operations (sb3_bdpi/bdpi/regression.py), each epoch makes
+// about nine passes over a hidden-layer-sized tensor and about forty small kernel calls. Here a
+// sample's forward pass, output gradient and backward pass run back to back on a hidden vector
+// that stays in L1 cache; the weights and gradient accumulators of one network (a few KB)
+// stay there too. Adam (torch's formula, on torch's own state tensors) is applied in place.
+//
+//  - bdpi_fit_ensemble: N independent networks, each its MSE on its own batch. The members are
+//    independent, so a thread fits its share of members for all epochs without synchronising.
+//  - bdpi_fit_softmax: one network, MSE between softmax(logits) and a target distribution
+//    (the actor). Threads split the batch; per epoch they meet twice to sum gradients and step.
+//
+// Layouts are nn.Linear's: w1 (H, I), b1 (H), w2 (A, H), b2 (A), per member for an ensemble.
+// Inputs and targets are batch-major: x (..., B, I), target (..., B, A).
+// The loss returned is that of the last epoch, before its step, as regression.py computes it.
+
+#include <algorithm>
+#include <atomic>
+#include <functional>
+#include <cmath>
+#include <cstdint>
+#include <thread>
+#include <vector>
+#if defined(__x86_64__) || defined(__i386__)
+#include <immintrin.h>
+#define BDPI_X86 1
+#endif
+
+namespace {
+
+constexpr float kLogitRange = 40.0f;     // regression.LOGIT_RANGE
+constexpr float kGradientFlush = 1e-20f;  // regression.GRADIENT_FLUSH
+
+struct Shape {
+  int in, hidden, out;
+  int64_t size(int k) const {  // number of elements of w1, b1, w2, b2
+    const int64_t sizes[4] = {int64_t(hidden) * in, hidden, int64_t(out) * hidden, out};
+    return sizes[k];
+  }
+};
+
+// Four pointers: w1, b1, w2, b2 (parameters, gradients or Adam moments)
+struct Layers {
+  float* p[4];
+  Layers offset(const Shape& s, int64_t member) const {
+    Layers r;
+    for (int k = 0; k < 4; ++k) r.p[k] = p[k] + member * s.size(k);
+    return r;
+  }
+};
+
+struct Adam {
+  double lr, beta1, beta2, eps, weight_decay;
+};
+
+// torch.optim.Adam's update (as its fused CPU kernel computes it) for one tensor
+void adam_step(float* param, const float* grad, float* exp_avg, float* exp_avg_sq, int64_t n, double step,
+               const Adam& o) {
+  const double bias_correction1 = 1.0 - std::pow(o.beta1, step);
+  const double bias_correction2_sqrt = std::sqrt(1.0 - std::pow(o.beta2, step));
+  const float step_size = float(o.lr / bias_correction1), c2 = float(bias_correction2_sqrt);
+  const float b1 = float(o.beta1), b2 = float(o.beta2), eps = float(o.eps), wd = float(o.weight_decay);
+  for (int64_t k = 0; k < n; ++k) {
+    float g = grad[k];
+    if (wd != 0.0f) g += wd * param[k];
+    exp_avg[k] += (1.0f - b1) * (g - exp_avg[k]);
+    exp_avg_sq[k] = b2 * exp_avg_sq[k] + (1.0f - b2) * g * g;
+    param[k] -= step_size * exp_avg[k] / (std::sqrt(exp_avg_sq[k]) / c2 + eps);
+  }
+}
+
+void adam_step(const Shape& s, Layers param, Layers grad, Layers exp_avg, Layers exp_avg_sq, double step,
+               const Adam& o) {
+  for (int k = 0; k < 4; ++k) adam_step(param.p[k], grad.p[k], exp_avg.p[k], exp_avg_sq.p[k], s.size(k), step, o);
+}
+
+// A vector of floats (GCC/Clang vector extensions): 16 lanes with AVX-512 (1.6x faster than 8
+// on the machine of docs/benchmarks.md), else 8 (AVX, or pairs of SSE registers). Hidden layers
+// are padded to a multiple of the lanes with zeros (a zero unit has zero output, zero gradient
+// and no effect on the loss), so no loop has a remainder.
+#if defined(__AVX512F__)
+constexpr int kLanes = 16;
+#else
+constexpr int kLanes = 8;
+#endif
+typedef float vf __attribute__((vector_size(4 * kLanes)));
+typedef int32_t vi __attribute__((vector_size(4 * kLanes)));
+
+inline float horizontal_sum(vf v) {
+  float sum = 0.0f;
+  for (int k = 0; k < kLanes; ++k) sum += v[k];
+  return sum;
+}
+
+// tanh(x) = expm1(2|x|) / (expm1(2|x|) + 2) with the sign of x; expm1(y) = 2^n (e^r - 1) + 2^n - 1
+// for y = n ln2 + r, |r| <= ln2 / 2, and e^r - 1 by its Taylor series to r^7 (error < 1e-7
+// relative). Accurate to a few float ulps everywhere, small |x| included.
+inline vf tanh_v(vf x) {
+  const vi sign_mask = vi{} + int32_t(0x80000000u);
+  const vf y = 2.0f * (vf)((vi)x & ~sign_mask);
+  const vf y_clamped = y < 18.0f ? y : 18.0f;  // tanh(9) = 1 in float
+  const vi n = __builtin_convertvector(y_clamped * 1.44269504f + 0.5f, vi);  // round(y / ln2), y >= 0
+  const vf nf = __builtin_convertvector(n, vf);
+  const vf r = (y_clamped - nf * 0.693145752f) - nf * 1.42860677e-6f;  // ln2 in two parts
+  vf q = vf{} + 1.0f / 5040.0f;
+  q = q * r + 1.0f / 720.0f;
+  q = q * r + 1.0f / 120.0f;
+  q = q * r + 1.0f / 24.0f;
+  q = q * r + 1.0f / 6.0f;
+  q = q * r + 0.5f;
+  q = q * r + 1.0f;
+  q = q * r;  // e^r - 1
+  const vf two_n = (vf)((n + 127) << 23);
+  const vf expm1 = two_n * q + (two_n - 1.0f);
+  const vf t = expm1 / (expm1 + 2.0f);
+  return (vf)((vi)t | ((vi)x & sign_mask));
+}
+
+// One network in the layout of the per-sample pass: layer 1 transposed, (in, vectors), so
+// a sample's hidden vector is sum_i x_i w1t[i]; layer 2 as (out, vectors)
+struct Packed {
+  int in, hidden, out, vectors;
+  std::vector<vf> w1t, b1, w2;
+  std::vector<float> b2;
+  explicit Packed(const Shape& s)
+      : in(s.in), hidden(s.hidden), out(s.out), vectors((s.hidden + kLanes - 1) / kLanes),
+        w1t(size_t(in) * vectors), b1(vectors), w2(size_t(out) * vectors), b2(out) {}
+
+  // From nn.Linear layouts (the parameters, after each step)
+  void pack(const Layers& p) {
+    zero();
+    for (int j = 0; j < hidden; ++j) {
+      for (int i = 0; i < in; ++i) w1t[size_t(i) * vectors + j / kLanes][j % kLanes] = p.p[0][int64_t(j) * in + i];
+      b1[j / kLanes][j % kLanes] = p.p[1][j];
+      for (int a = 0; a < out; ++a) w2[size_t(a) * vectors + j / kLanes][j % kLanes] = p.p[2][int64_t(a) * hidden + j];
+    }
+    std::copy(p.p[3], p.p[3] + out, b2.begin());
+  }
+  // To nn.Linear layouts (the gradients, before each step)
+  void unpack(const Layers& g) const {
+    for (int j = 0; j < hidden; ++j) {
+      for (int i = 0; i < in; ++i) g.p[0][int64_t(j) * in + i] = w1t[size_t(i) * vectors + j / kLanes][j % kLanes];
+      g.p[1][j] = b1[j / kLanes][j % kLanes];
+      for (int a = 0; a < out; ++a) g.p[2][int64_t(a) * hidden + j] = w2[size_t(a) * vectors + j / kLanes][j % kLanes];
+    }
+    std::copy(b2.begin(), b2.end(), g.p[3]);
+  }
+  void zero() {
+    for (auto* v : {&w1t, &b1, &w2}) std::fill(v->begin(), v->end(), vf{});
+    std::fill(b2.begin(), b2.end(), 0.0f);
+  }
+  void add(const Packed& other) {
+    for (size_t k = 0; k < w1t.size(); ++k) w1t[k] += other.w1t[k];
+    for (size_t k = 0; k < b1.size(); ++k) b1[k] += other.b1[k];
+    for (size_t k = 0; k < w2.size(); ++k) w2[k] += other.w2[k];
+    for (int a = 0; a < out; ++a) b2[a] += other.b2[a];
+  }
+};
+
+constexpr int kChunk = 256;  // samples per forward/backward block: their hidden vectors stay in L2
+
+// A thread's working memory: gradient accumulators (packed like the network), and the hidden
+// vectors and output gradients of one chunk of samples
+struct Scratch {
+  Packed grad;
+  std::vector<vf> h;     // (kChunk, vectors)
+  std::vector<float> e;  // (kChunk, out): d loss / d output
+  explicit Scratch(const Shape& s) : grad(s), h(size_t(kChunk) * grad.vectors), e(size_t(kChunk) * s.out) {}
+};
+
+// Input and output sizes, fixed at compile time for the common shapes (so that the loops over
+// them unroll and the gradient accumulators live in registers), else read at run time
+template <int kIn, int kOut>
+struct Dims {
+  int in_, out_;
+  int in() const { return kIn > 0 ? kIn : in_; }
+  int out() const { return kOut > 0 ? kOut : out_; }
+};
+constexpr int kMaxDims = 64;  // inputs and outputs at most (checked by the caller)
+
+// The loss and gradients of `n` (<= kChunk) samples, added to k.grad. output_gradient(b, o)
+// turns sample b's output o into d loss / d o in place and returns its squared error.
+template <int kIn, int kOut, class OutputGradient>
+double chunk_pass(const Packed& net, Dims<kIn, kOut> dims, const float* x, int n, bool relu, Scratch& k,
+                  OutputGradient output_gradient) {
+  const int V = net.vectors, I = dims.in(), A = dims.out();
+  constexpr int kI = kIn > 0 ? kIn : kMaxDims, kA = kOut > 0 ? kOut : kMaxDims;
+  double squared_error = 0.0;
+  // Forward, sample by sample: h = tanh(W1 x + b1), o = W2 h + b2
+  for (int b = 0; b < n; ++b) {
+    const float* xb = x + int64_t(b) * I;
+    vf* __restrict hb = k.h.data() + size_t(b) * V;
+    for (int v = 0; v < V; ++v) {
+      vf acc = net.b1[v];
+      for (int i = 0; i < I; ++i) acc += net.w1t[size_t(i) * V + v] * xb[i];
+      hb[v] = relu ? (acc > 0.0f ? acc : 0.0f) : tanh_v(acc);
+    }
+    float o[kA];
+    for (int a = 0; a < A; ++a) {
+      const vf* __restrict w = net.w2.data() + size_t(a) * V;
+      vf acc{};
+      for (int v = 0; v < V; ++v) acc += w[v] * hb[v];
+      o[a] = horizontal_sum(acc) + net.b2[a];
+    }
+    squared_error += output_gradient(b, o);
+    for (int a = 0; a < A; ++a) {
+      k.e[size_t(b) * A + a] = o[a];
+      k.grad.b2[a] += o[a];
+    }
+  }
+  // Backward, hidden block by hidden block, so that its gradients accumulate in registers:
+  // d = (W2^T e) * f'(h); dW2 += e h^T; db1 += d; dW1 += d x^T
+  for (int v = 0; v < V; ++v) {
+    vf w2[kA], g_w2[kA], g_w1[kI];
+    for (int a = 0; a < A; ++a) {
+      w2[a] = net.w2[size_t(a) * V + v];
+      g_w2[a] = k.grad.w2[size_t(a) * V + v];
+    }
+    for (int i = 0; i < I; ++i) g_w1[i] = k.grad.w1t[size_t(i) * V + v];
+    vf g_b1 = k.grad.b1[v];
+    for (int b = 0; b < n; ++b) {
+      const vf h = k.h[size_t(b) * V + v];
+      const float* eb = k.e.data() + size_t(b) * A;
+      const float* xb = x + int64_t(b) * I;
+      vf d{};
+      for (int a = 0; a < A; ++a) {
+        d += w2[a] * eb[a];
+        g_w2[a] += h * eb[a];
+      }
+      d = relu ? (h > 0.0f ? d : 0.0f) : d * (1.0f - h * h);
+      g_b1 += d;
+      for (int i = 0; i < I; ++i) g_w1[i] += d * xb[i];
+    }
+    for (int a = 0; a < A; ++a) k.grad.w2[size_t(a) * V + v] = g_w2[a];
+    for (int i = 0; i < I; ++i) k.grad.w1t[size_t(i) * V + v] = g_w1[i];
+    k.grad.b1[v] = g_b1;
+  }
+  return squared_error;
+}
+
+// All samples [0, n), in chunks; dispatches to a kernel compiled for the shape when there is one
+template <class OutputGradient>
+double samples_pass(const Packed& net, const float* x, int n, bool relu, Scratch& k, OutputGradient output_gradient) {
+  double squared_error = 0.0;
+  auto run = [&](auto dims) {
+    for (int begin = 0; begin < n; begin += kChunk) {
+      const int size = std::min(kChunk, n - begin);
+      squared_error += chunk_pass(net, dims, x + int64_t(begin) * net.in, size, relu, k,
+                                  [&](int b, float* o) { return output_gradient(begin + b, o); });
+    }
+  };
+  const int shape = net.in * 100 + net.out;
+  switch (shape) {
+    case 402: run(Dims<4, 2>{}); break;    // CartPole
+    case 804: run(Dims<8, 4>{}); break;    // LunarLander
+    case 603: run(Dims<6, 3>{}); break;    // Acrobot
+    case 203: run(Dims<2, 3>{}); break;    // MountainCar
+    default: run(Dims<0, 0>{net.in, net.out});
+  }
+  return squared_error;
+}
+
+// Squared error of the critic's output; o <- scale (o - t)
+struct SquaredError {
+  const float* targets;  // (B, out)
+  int n_out;
+  float scale;
+  double operator()(int b, float* o) const {
+    const float* target = targets + int64_t(b) * n_out;
+    double sum = 0.0;
+    for (int a = 0; a < n_out; ++a) {
+      const float e = o[a] - target[a];
+      sum += double(e) * e;
+      o[a] = e * scale;
+    }
+    return sum;
+  }
+};
+
+// Squared error of softmax(bounded logits); logits <- its gradient, as
+// regression.SoftmaxRegression._output_gradient computes it
+struct SoftmaxSquaredError {
+  const float* targets;  // (B, out)
+  int n_out;
+  float scale;
+  double operator()(int b, float* z) const {
+    const float* target = targets + int64_t(b) * n_out;
+    float z_max = z[0];
+    for (int a = 1; a < n_out; ++a) z_max = std::max(z_max, z[a]);
+    const float lower = z_max - kLogitRange;
+    float p[kMaxDims], total = 0.0f;
+    for (int a = 0; a < n_out; ++a) {
+      p[a] = std::exp(std::max(z[a], lower) - z_max);
+      total += p[a];
+    }
+    double sum = 0.0;
+    float g[kMaxDims], dot = 0.0f;
+    for (int a = 0; a < n_out; ++a) {
+      p[a] /= total;
+      const float e = p[a] - target[a];
+      sum += double(e) * e;
+      g[a] = e * scale;
+      dot += g[a] * p[a];
+    }
+    for (int a = 0; a < n_out; ++a) {
+      const float grad = p[a] * (g[a] - dot);
+      z[a] = (z[a] < lower || std::fabs(grad) < kGradientFlush) ? 0.0f : grad;
+    }
+    return sum;
+  }
+};
+
+// Denormal numbers are ~90x slower on x86; the fit's own threads flush them (MXCSR is
+// per thread, and the caller's is restored)
+struct FlushDenormals {
+#ifdef BDPI_X86
+  unsigned int saved = _mm_getcsr();
+  FlushDenormals() { _mm_setcsr(saved | 0x8040); }  // FTZ | DAZ
+  ~FlushDenormals() { _mm_setcsr(saved); }
+#endif
+};
+
+#ifdef BDPI_OPENMP
+// Threads come from the OpenMP runtime torch already uses (the same libgomp.so.1 is loaded
+// once per process): a thread pool of our own would compete for the cores with torch's idle
+// workers, which spin for a while after each parallel torch operation.
+#include <omp.h>
+
+// work(thread, team size, barrier) on every thread of a team of (at most) n_threads
+template <class Work>
+void run_threads(int n_threads, Work work) {
+#pragma omp parallel num_threads(n_threads)
+  {
+    work(omp_get_thread_num(), omp_get_num_threads(), [] {
+#pragma omp barrier
+    });
+  }
+}
+#else
+// A barrier for a few threads of our own: spins briefly, then yields the core
+class Barrier {
+ public:
+  explicit Barrier(int n) : n_(n) {}
+  void operator()() {
+    const int generation = generation_.load(std::memory_order_acquire);
+    if (count_.fetch_add(1, std::memory_order_acq_rel) == n_ - 1) {
+      count_.store(0, std::memory_order_relaxed);
+      generation_.fetch_add(1, std::memory_order_release);
+      return;
+    }
+    for (int spins = 0; generation_.load(std::memory_order_acquire) == generation; ++spins) {
+      if (spins < 4000) {
+#ifdef BDPI_X86
+        _mm_pause();
+#endif
+      } else {
+        std::this_thread::yield();
+      }
+    }
+  }
+
+ private:
+  const int n_;
+  std::atomic<int> count_{0}, generation_{0};
+};
+
+template <class Work>
+void run_threads(int n_threads, Work work) {
+  Barrier barrier(n_threads);
+  std::vector<std::thread> threads;
+  for (int t = 1; t < n_threads; ++t) threads.emplace_back([&, t] { work(t, n_threads, std::ref(barrier)); });
+  work(0, n_threads, std::ref(barrier));
+  for (auto& thread : threads) thread.join();
+}
+#endif
+
+}  // namespace
+
+extern "C" {
+
+int bdpi_fused_fit_version() { return 1; }
+
+// Fit each of n_members networks to its own targets for `epochs` Adam steps.
+// params/grads/exp_avg/exp_avg_sq: 4 pointers each to the ensemble's (N, ...) tensors.
+// Returns the sum over members of each member's MSE in the last epoch; -1 if n_in or n_out is
+// too large.
+double bdpi_fit_ensemble(int n_members, int n_in, int n_hidden, int n_out, int batch, const float* x,
+                         const float* target, float** params, float** grads, float** exp_avg, float** exp_avg_sq,
+                         int epochs, double step, double lr, double beta1, double beta2, double eps,
+                         double weight_decay, int relu, int n_threads) {
+  if (n_in > kMaxDims || n_out > kMaxDims) return -1.0;
+  const Shape s{n_in, n_hidden, n_out};
+  const Adam adam{lr, beta1, beta2, eps, weight_decay};
+  const Layers param{{params[0], params[1], params[2], params[3]}}, grad{{grads[0], grads[1], grads[2], grads[3]}};
+  const Layers m{{exp_avg[0], exp_avg[1], exp_avg[2], exp_avg[3]}};
+  const Layers v{{exp_avg_sq[0], exp_avg_sq[1], exp_avg_sq[2], exp_avg_sq[3]}};
+  const float scale = 2.0f / float(n_out * batch);
+  n_threads = std::max(1, std::min(n_threads, n_members));
+  std::vector<double> losses(n_members, 0.0);
+
+  run_threads(n_threads, [&](int t, int team, auto) {
+    FlushDenormals flush;
+    Packed net(s);
+    Scratch k(s);
+    for (int member = t; member < n_members; member += team) {
+      const Layers p = param.offset(s, member), g = grad.offset(s, member);
+      const float* xs = x + int64_t(member) * batch * n_in;
+      const float* ts = target + int64_t(member) * batch * n_out;
+      for (int epoch = 0; epoch < epochs; ++epoch) {
+        net.pack(p);
+        k.grad.zero();
+        const double loss = samples_pass(net, xs, batch, relu, k, SquaredError{ts, n_out, scale});
+        losses[member] = loss / (double(n_out) * batch);
+        k.grad.unpack(g);
+        adam_step(s, p, g, m.offset(s, member), v.offset(s, member), step + epoch + 1, adam);
+      }
+    }
+  });
+  double total = 0.0;
+  for (double loss : losses) total += loss;
+  return total;
+}
+
+// Fit one network so that softmax(network(x)) approaches target (rows: distributions), for
+// `epochs` Adam steps. Returns the MSE of the last epoch; -1 if n_in or n_out is too large.
+double bdpi_fit_softmax(int n_in, int n_hidden, int n_out, int batch, const float* x, const float* target,
+                        float** params, float** grads, float** exp_avg, float** exp_avg_sq, int epochs, double step,
+                        double lr, double beta1, double beta2, double eps, double weight_decay, int relu,
+                        int n_threads) {
+  if (n_in > kMaxDims || n_out > kMaxDims) return -1.0;
+  const Shape s{n_in, n_hidden, n_out};
+  const Adam adam{lr, beta1, beta2, eps, weight_decay};
+  const Layers param{{params[0], params[1], params[2], params[3]}}, grad{{grads[0], grads[1], grads[2], grads[3]}};
+  const Layers m{{exp_avg[0], exp_avg[1], exp_avg[2], exp_avg[3]}};
+  const Layers v{{exp_avg_sq[0], exp_avg_sq[1], exp_avg_sq[2], exp_avg_sq[3]}};
+  const float scale = 2.0f / float(int64_t(n_out) * batch);
+  n_threads = std::max(1, std::min(n_threads, batch / 64 + 1));
+  std::vector<Scratch> scratch(n_threads, Scratch(s));
+  Packed net(s);
+  std::vector<double> losses(n_threads, 0.0);
+  double last_loss = 0.0;
+  net.pack(param);
+
+  run_threads(n_threads, [&](int t, int team, auto barrier) {
+    FlushDenormals flush;
+    Scratch& k = scratch[t];
+    const int begin = int(int64_t(batch) * t / team), end = int(int64_t(batch) * (t + 1) / team);
+    for (int epoch = 0; epoch < epochs; ++epoch) {
+      k.grad.zero();
+      losses[t] = samples_pass(net, x + int64_t(begin) * n_in, end - begin, relu, k,
+                               SoftmaxSquaredError{target + int64_t(begin) * n_out, n_out, scale});
+      barrier();
+      if (t == 0) {  // sum the threads' gradients, then one Adam step
+        for (int other = 1; other < team; ++other) k.grad.add(scratch[other].grad);
+        k.grad.unpack(grad);
+        adam_step(s, param, grad, m, v, step + epoch + 1, adam);
+        net.pack(param);
+        double total = 0.0;
+        for (int other = 0; other < team; ++other) total += losses[other];
+        last_loss = total / (double(n_out) * batch);
+      }
+      barrier();
+    }
+  });
+  return last_loss;
+}
+
+}  // extern "C"

@@ -1,0 +1,248 @@
+"""BDPI's regressions fused into one C++ pass per sample, for one-hidden-layer MLPs on the CPU.
+
+:mod:`sb3_bdpi.bdpi.regression` writes a fit as tensor operations: each epoch makes about nine
+passes over a hidden-layer-sized tensor and some forty kernel calls, which bounds training
+at the seed paper's settings to ~30 env steps/s on a 2-core CPU. ``fused_fit.cpp`` computes the
+same loss, gradients and Adam step sample by sample, with the hidden vector, the weights and
+the gradient accumulators in L1 cache (docs/benchmarks.md has the figures).
+
+The source is compiled on first use with the system's C++ compiler (``$CXX``, else ``c++`` or
+``g++``; about two seconds) into ``$XDG_CACHE_HOME/sb3_bdpi`` (default ``~/.cache/sb3_bdpi``),
+one file per source, compiler and CPU, and loaded with :mod:`ctypes`. Without a compiler, or
+with ``SB3_BDPI_NATIVE=0``, BDPI trains with the PyTorch implementation; the results agree to
+float32 rounding (``tests/test_native.py``).
+
+The fused path covers what the shipped settings use: float32 CPU tensors, one hidden layer,
+Tanh or ReLU, a features extractor without parameters (e.g. ``Flatten``), and
+``torch.optim.Adam`` (plain, as BDPI's policies create it). :func:`fit_ensemble` and
+:func:`fit_softmax` return ``None`` for anything else, and the caller falls back.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import warnings
+from functools import lru_cache
+from pathlib import Path
+
+import torch as th
+from torch import nn
+
+from sb3_bdpi.bdpi.ensemble import Layer
+
+SOURCE = Path(__file__).with_name("fused_fit.cpp")
+VERSION = 1  # bdpi_fused_fit_version() of the source this module calls
+# The translation unit is compiled with -ffast-math (vectorised tanh, reassociated sums) but
+# linked without it: linking with it would set flush-to-zero for the whole process
+COMPILE_FLAGS = ["-O3", "-march=native", "-mprefer-vector-width=512", "-ffast-math", "-std=c++17", "-fPIC", "-pthread"]
+LINK_FLAGS = ["-shared", "-pthread"]
+MAX_DIMS = 64  # inputs and outputs at most (kMaxDims in fused_fit.cpp)
+_ACTIVATIONS = {nn.Tanh: 0, nn.ReLU: 1}  # the kernel's `relu` flag
+
+
+def enabled() -> bool:
+    return os.environ.get("SB3_BDPI_NATIVE", "1") != "0"
+
+
+def _compiler() -> str | None:
+    candidates = [os.environ.get("CXX"), "c++", "g++", "clang++"]
+    return next((path for c in candidates if c and (path := shutil.which(c))), None)
+
+
+def _cpu_fingerprint() -> str:
+    """-march=native code runs only on CPUs with the same features."""
+    try:
+        flags = next(line for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("flags"))
+    except (OSError, StopIteration):
+        flags = ""
+    return f"{platform.machine()} {platform.processor()} {flags}"
+
+
+def _cache_dir() -> Path:
+    root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(root) / "sb3_bdpi"
+
+
+def _threading_flags() -> list[str]:
+    """OpenMP when torch's own threads are OpenMP's: the kernels then run on torch's thread pool."""
+    if "parallel backend: OpenMP" in th.__config__.parallel_info():
+        return ["-fopenmp", "-DBDPI_OPENMP"]
+    return []
+
+
+def _build(compiler: str) -> Path:
+    """Compile the source (once per source, compiler and CPU) and return the library's path."""
+    version = subprocess.run([compiler, "--version"], capture_output=True, text=True, check=True).stdout
+    threading = _threading_flags()
+    compile_flags, link_flags = COMPILE_FLAGS + threading, LINK_FLAGS + threading
+    key = hashlib.sha256(
+        "\n".join(
+            [SOURCE.read_text(), compiler, version, " ".join(compile_flags + link_flags), _cpu_fingerprint()]
+        ).encode()
+    ).hexdigest()[:16]
+    library = _cache_dir() / f"fused_fit-{key}.so"
+    if library.exists():
+        return library
+    library.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=library.parent) as tmp:
+        obj, built = Path(tmp) / "fused_fit.o", Path(tmp) / "fused_fit.so"
+        for command in (
+            [compiler, *compile_flags, "-c", str(SOURCE), "-o", str(obj)],
+            [compiler, *link_flags, str(obj), "-o", str(built), "-lm"],
+        ):
+            result = subprocess.run(command, capture_output=True, text=True)
+            if result.returncode != 0:
+                raise RuntimeError(f"{' '.join(command)} failed:\n{result.stderr[-2000:]}")
+        os.replace(built, library)  # atomic: concurrent processes never load a half-written file
+    return library
+
+
+@lru_cache(maxsize=1)
+def library() -> ctypes.CDLL | None:
+    """The compiled kernels, or None (disabled, no compiler, or the build failed: a warning)."""
+    if not enabled() or sys.platform == "win32":
+        return None
+    compiler = _compiler()
+    if compiler is None:
+        return None
+    try:
+        lib = ctypes.CDLL(str(_build(compiler)))
+        if lib.bdpi_fused_fit_version() != VERSION:
+            raise RuntimeError(f"fused_fit version {lib.bdpi_fused_fit_version()}, expected {VERSION}")
+    except (OSError, RuntimeError, subprocess.SubprocessError) as error:
+        warnings.warn(
+            f"sb3_bdpi: the fused CPU kernels are unavailable ({error}); training uses the PyTorch "
+            "implementation (slower, same results). Set SB3_BDPI_NATIVE=0 to silence this.",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        return None
+    pointers = ctypes.POINTER(ctypes.c_void_p)
+    common = [pointers] * 4 + [ctypes.c_int, ctypes.c_double] + [ctypes.c_double] * 5 + [ctypes.c_int] * 2
+    lib.bdpi_fit_ensemble.argtypes = [ctypes.c_int] * 5 + [ctypes.c_void_p] * 2 + common
+    lib.bdpi_fit_softmax.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 2 + common
+    lib.bdpi_fit_ensemble.restype = lib.bdpi_fit_softmax.restype = ctypes.c_double
+    return lib
+
+
+def fit_ensemble(
+    params: list[Layer],
+    activation: nn.Module,
+    x: th.Tensor,
+    target: th.Tensor,
+    optimizer: th.optim.Optimizer,
+    epochs: int,
+) -> float | None:
+    """Fit every member of an ensemble to its own MSE for ``epochs`` Adam steps, in place.
+
+    :param params: the ensemble's two layers, weights (N, out, in), biases (N, out, 1)
+    :param x: inputs (N, B, in); ``target``: (N, B, out)
+    :return: the sum of the members' MSEs in the last epoch, or None if the fit is not covered
+        (nothing was changed then)
+    """
+    return _fit("bdpi_fit_ensemble", params, activation, x, target, optimizer, epochs)
+
+
+def fit_softmax(
+    params: list[Layer],
+    activation: nn.Module,
+    x: th.Tensor,
+    target: th.Tensor,
+    optimizer: th.optim.Optimizer,
+    epochs: int,
+) -> float | None:
+    """Fit softmax(MLP(x)) to target distributions (MSE) for ``epochs`` Adam steps, in place.
+
+    :param params: the MLP's two ``nn.Linear`` layers, weights (out, in), biases (out,)
+    :param x: inputs (B, in); ``target``: (B, out), rows summing to one
+    :return: the MSE in the last epoch, or None if the fit is not covered
+    """
+    return _fit("bdpi_fit_softmax", params, activation, x, target, optimizer, epochs)
+
+
+def _fit(
+    kernel: str,
+    params: list[Layer],
+    activation: nn.Module,
+    x: th.Tensor,
+    target: th.Tensor,
+    optimizer: th.optim.Optimizer,
+    epochs: int,
+) -> float | None:
+    tensors = [p for layer in params for p in layer]
+    x, target = x.contiguous(), target.contiguous()
+    adam = _adam_options(optimizer, tensors)
+    if adam is None or len(params) != 2 or type(activation) not in _ACTIVATIONS:
+        return None
+    if x.shape[-1] > MAX_DIMS or target.shape[-1] > MAX_DIMS:
+        return None
+    states = [optimizer.state[p] for p in tensors]
+    moments = [s[name] for s in states for name in ("exp_avg", "exp_avg_sq")]
+    if any(
+        t.device.type != "cpu" or t.dtype != th.float32 or not t.is_contiguous()
+        for t in [*tensors, *moments, x, target]
+    ):
+        return None
+    lib = library() if enabled() else None
+    if lib is None:
+        return None
+    step = float(states[0]["step"])
+    for p in tensors:
+        if p.grad is None or p.grad.shape != p.shape or not p.grad.is_contiguous():
+            p.grad = th.empty_like(p)
+
+    def pointers(ts: list[th.Tensor]) -> ctypes.Array:
+        return (ctypes.c_void_p * 4)(*(t.data_ptr() for t in ts))
+
+    (w1, _), (w2, _) = params
+    loss = getattr(lib, kernel)(
+        *x.shape[:-2],  # n_members, for an ensemble
+        w1.shape[-1],
+        w1.shape[-2],
+        w2.shape[-2],
+        x.shape[-2],
+        x.data_ptr(),
+        target.data_ptr(),
+        pointers(tensors),
+        pointers([p.grad for p in tensors]),
+        pointers([s["exp_avg"] for s in states]),
+        pointers([s["exp_avg_sq"] for s in states]),
+        epochs,
+        step,
+        *adam,
+        _ACTIVATIONS[type(activation)],
+        th.get_num_threads(),
+    )
+    th._foreach_add_([s["step"] for s in states], float(epochs))
+    return loss
+
+
+def _adam_options(optimizer: th.optim.Optimizer, tensors: list[th.Tensor]) -> tuple[float, ...] | None:
+    """(lr, beta1, beta2, eps, weight_decay) if ``optimizer`` is a plain Adam holding a state
+    for every tensor, all at the same step (tensors fitted together); None otherwise."""
+    if type(optimizer) is not th.optim.Adam or len(optimizer.param_groups) != 1:
+        return None
+    group = optimizer.param_groups[0]
+    if any(
+        group.get(flag) for flag in ("amsgrad", "maximize", "differentiable", "capturable", "decoupled_weight_decay")
+    ):
+        return None
+    if isinstance(group["lr"], th.Tensor) or any(isinstance(beta, th.Tensor) for beta in group["betas"]):
+        return None
+    members = {id(p) for p in group["params"]}
+    states = [optimizer.state.get(p) for p in tensors]
+    if any(id(p) not in members for p in tensors) or any(not s or "exp_avg" not in s for s in states):
+        return None  # a first step creates the state: the caller's optimizer.step() does that
+    if len({float(s["step"]) for s in states}) != 1 or any(
+        s["exp_avg"].shape != p.shape for s, p in zip(states, tensors)
+    ):
+        return None
+    beta1, beta2 = (float(beta) for beta in group["betas"])
+    return float(group["lr"]), beta1, beta2, float(group["eps"]), float(group["weight_decay"])

@@ -1,0 +1,170 @@
+"""The fused C++ fits (sb3_bdpi.bdpi.native) equal the PyTorch fits they replace."""
+
+import copy
+import os
+import warnings
+
+import numpy as np
+import pytest
+import torch as th
+from torch import nn
+
+from sb3_bdpi import BDPI
+from sb3_bdpi.bdpi import native
+from sb3_bdpi.bdpi.ensemble import EnsembleMLP
+from sb3_bdpi.bdpi.optim import step_function
+from sb3_bdpi.bdpi.regression import EnsembleRegression, SoftmaxRegression
+
+pytestmark = pytest.mark.skipif(native.library() is None, reason="no C++ compiler: BDPI uses the PyTorch fits")
+
+# float32 sums in another order, after 20 Adam steps
+TOLERANCE = dict(rtol=1e-4, atol=2e-6)
+# (inputs, hidden units, outputs): CartPole, LunarLander (compiled for their shapes), and an
+# odd shape (sizes read at run time, hidden units not a multiple of the vector width)
+SHAPES = pytest.mark.parametrize("n_in, hidden, n_out", [(4, 100, 2), (8, 256, 4), (3, 21, 5)])
+ACTIVATIONS = pytest.mark.parametrize("activation", [nn.Tanh, nn.ReLU])
+
+
+def adam_with_state(module: nn.Module, weight_decay: float = 0.0) -> th.optim.Adam:
+    """An Adam that has made one step (native fits need its state), as BDPI's policies make it."""
+    optimizer = th.optim.Adam(module.parameters(), lr=1e-3, weight_decay=weight_decay, fused=True)
+    for p in module.parameters():
+        p.grad = th.randn_like(p) * 0.1
+    optimizer.step()
+    return optimizer
+
+
+def twin(module: nn.Module, optimizer: th.optim.Optimizer) -> tuple[nn.Module, th.optim.Optimizer]:
+    other = copy.deepcopy(module)
+    other_optimizer = type(optimizer)(other.parameters(), **optimizer.defaults)
+    other_optimizer.load_state_dict(copy.deepcopy(optimizer.state_dict()))  # no shared state tensors
+    return other, other_optimizer
+
+
+def assert_same_state(a: nn.Module, a_optimizer, b: nn.Module, b_optimizer) -> None:
+    for p, q in zip(a.parameters(), b.parameters()):
+        th.testing.assert_close(p, q, **TOLERANCE)
+        th.testing.assert_close(p.grad, q.grad, **TOLERANCE)  # the last epoch's gradients
+        sp, sq = a_optimizer.state[p], b_optimizer.state[q]
+        assert float(sp["step"]) == float(sq["step"])
+        th.testing.assert_close(sp["exp_avg"], sq["exp_avg"], **TOLERANCE)
+        th.testing.assert_close(sp["exp_avg_sq"], sq["exp_avg_sq"], rtol=1e-4, atol=1e-9)
+
+
+@SHAPES
+@ACTIVATIONS
+@pytest.mark.parametrize("weight_decay", [0.0, 0.01])
+def test_fit_ensemble_matches_pytorch(n_in, hidden, n_out, activation, weight_decay):
+    th.manual_seed(0)
+    n_members, batch, epochs = 5, 37, 20
+    mlp = EnsembleMLP(n_members, n_in, n_out, [hidden], activation)
+    optimizer = adam_with_state(mlp, weight_decay)
+    fused, fused_optimizer = twin(mlp, optimizer)
+    x, target = th.randn(n_members, batch, n_in), th.randn(n_members, batch, n_out)
+
+    regression = EnsembleRegression(mlp.params, mlp.activation, target.transpose(1, 2).contiguous())
+    step = step_function(optimizer)
+    for epoch in range(epochs):
+        loss, _ = regression.gradients(x.transpose(1, 2), with_loss=epoch == epochs - 1)
+        step()
+
+    fused_loss = native.fit_ensemble(fused.params, fused.activation, x, target, fused_optimizer, epochs)
+    assert fused_loss == pytest.approx(loss.item(), rel=1e-5)
+    assert_same_state(mlp, optimizer, fused, fused_optimizer)
+
+
+@SHAPES
+@ACTIVATIONS
+def test_fit_softmax_matches_pytorch(n_in, hidden, n_out, activation):
+    th.manual_seed(1)
+    batch, epochs = 301, 20
+    net = nn.Sequential(nn.Linear(n_in, hidden), activation(), nn.Linear(hidden, n_out))
+    with th.no_grad():  # some logits far apart: the bound of regression.bounded_logits holds there
+        net[2].weight.mul_(30.0)
+    optimizer = adam_with_state(net)
+    fused, fused_optimizer = twin(net, optimizer)
+    x = th.randn(batch, n_in)
+    target = th.softmax(4.0 * th.randn(batch, n_out), dim=1)
+
+    def params(module):
+        return [(module[0].weight, module[0].bias), (module[2].weight, module[2].bias)]
+
+    regression = SoftmaxRegression(params(net), net[1], target.t().contiguous())
+    step = step_function(optimizer)
+    for epoch in range(epochs):
+        loss, _ = regression.gradients(x.t(), with_loss=epoch == epochs - 1)
+        step()
+
+    fused_loss = native.fit_softmax(params(fused), fused[1], x, target, fused_optimizer, epochs)
+    assert fused_loss == pytest.approx(loss.item(), rel=1e-5)
+    assert_same_state(net, optimizer, fused, fused_optimizer)
+
+
+def test_fits_not_covered_change_nothing():
+    th.manual_seed(2)
+    x, target = th.randn(3, 8, 4), th.randn(3, 8, 2)
+    cases = {
+        "two hidden layers": (EnsembleMLP(3, 4, 2, [8, 8], nn.Tanh), adam_with_state),
+        "ELU": (EnsembleMLP(3, 4, 2, [8], nn.ELU), adam_with_state),
+        "SGD": (EnsembleMLP(3, 4, 2, [8], nn.Tanh), lambda m: th.optim.SGD(m.parameters(), lr=0.1)),
+        "no Adam state yet": (EnsembleMLP(3, 4, 2, [8], nn.Tanh), lambda m: th.optim.Adam(m.parameters())),
+        "float64": (EnsembleMLP(3, 4, 2, [8], nn.Tanh).double(), adam_with_state),
+    }
+    for name, (mlp, make_optimizer) in cases.items():
+        optimizer = make_optimizer(mlp)
+        before = [p.detach().clone() for p in mlp.parameters()]
+        inputs = (x.double(), target.double()) if name == "float64" else (x, target)
+        assert native.fit_ensemble(mlp.params, mlp.activation, *inputs, optimizer, 3) is None, name
+        assert all(th.equal(p, q) for p, q in zip(mlp.parameters(), before)), name
+
+
+def test_disabled_by_environment(monkeypatch):
+    mlp = EnsembleMLP(3, 4, 2, [8], nn.Tanh)
+    optimizer = adam_with_state(mlp)
+    monkeypatch.setenv("SB3_BDPI_NATIVE", "0")
+    assert native.fit_ensemble(mlp.params, mlp.activation, th.randn(3, 8, 4), th.randn(3, 8, 2), optimizer, 3) is None
+
+
+def test_build_failure_warns_and_falls_back(monkeypatch, tmp_path):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))  # nothing cached: it must build
+    monkeypatch.setenv("CXX", "false")  # a "compiler" that always fails
+    native.library.cache_clear()
+    try:
+        with pytest.warns(RuntimeWarning, match="fused CPU kernels are unavailable"):
+            assert native.library() is None
+        assert not list(tmp_path.rglob("*.so")), "a failed build must leave no library behind"
+    finally:
+        monkeypatch.undo()
+        native.library.cache_clear()
+
+
+def test_build_is_cached(monkeypatch, tmp_path):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    compiler = native._compiler()
+    first = native._build(compiler)
+    mtime = os.stat(first).st_mtime_ns
+    assert native._build(compiler) == first and os.stat(first).st_mtime_ns == mtime
+
+
+def test_bdpi_trains_the_same_with_and_without_native(monkeypatch):
+    """One BDPI training step from the same state, fused or not, ends in the same networks."""
+    kwargs = dict(n_critics=3, batch_size=16, buffer_size=500, learning_starts=64, critic_epochs=5, actor_epochs=5)
+    model = BDPI("MlpPolicy", "CartPole-v1", seed=0, policy_kwargs=dict(net_arch=[16]), **kwargs)
+    model.learn(80)  # fills the buffer and creates the optimizers' states
+    fused_fits = []
+    fit = native._fit
+    monkeypatch.setattr(native, "_fit", lambda *args: fused_fits.append(fit(*args)) or fused_fits[-1])
+    states = {}
+    for flag in ("1", "0"):
+        monkeypatch.setenv("SB3_BDPI_NATIVE", flag)
+        twin_model = copy.deepcopy(model)
+        th.manual_seed(3)
+        np.random.seed(3)  # the replay buffer samples with NumPy
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # no fallback warning either
+            twin_model.train(gradient_steps=1, batch_size=16)
+        states[flag] = twin_model.policy.state_dict()
+    assert len(fused_fits) == 4 and all(loss is not None for loss in fused_fits[:2])  # critics, actor
+    assert fused_fits[2:] == [None, None]  # disabled: the PyTorch fits
+    for name, value in states["1"].items():
+        th.testing.assert_close(value, states["0"][name], **TOLERANCE, msg=name)

@@ -6,8 +6,11 @@
 For each setting it prints env steps/s of ``model.learn`` (after the warm-up, with one
 training epoch per env step) for:
 
-- ``batched``: sb3_bdpi's BDPI, the critic ensemble as one batched tensor computation, with
-  the hand-written gradients of ``sb3_bdpi.bdpi.regression`` and the lean Adam step of
+- ``fused``: sb3_bdpi's BDPI as it trains by default: the critic ensemble and the actor fitted
+  by the C++ kernels of ``sb3_bdpi.bdpi.native`` (one pass per sample, Adam in place);
+- ``batched``: the same update as tensor operations (``SB3_BDPI_NATIVE=0``, and the default
+  of earlier releases): the critic ensemble as one batched tensor computation, with the
+  hand-written gradients of ``sb3_bdpi.bdpi.regression`` and the lean Adam step of
   ``sb3_bdpi.bdpi.optim``;
 - ``autograd``: the same batched update in plain PyTorch: gradients from autograd,
   ``optimizer.step()``;
@@ -26,7 +29,9 @@ On a shared machine whose speed drifts, this keeps the ratios fair.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
+import os
 import platform
 import statistics
 import time
@@ -50,7 +55,29 @@ SETTINGS = {
 }
 
 
-class AutogradBDPI(BDPI):
+@contextlib.contextmanager
+def without_native():
+    """Fits as tensor operations, as with SB3_BDPI_NATIVE=0 (read at every fit)."""
+    saved = os.environ.get("SB3_BDPI_NATIVE")
+    os.environ["SB3_BDPI_NATIVE"] = "0"
+    try:
+        yield
+    finally:
+        if saved is None:
+            del os.environ["SB3_BDPI_NATIVE"]
+        else:
+            os.environ["SB3_BDPI_NATIVE"] = saved
+
+
+class BatchedBDPI(BDPI):
+    """sb3_bdpi's update as tensor operations: hand-written gradients, the lean Adam step."""
+
+    def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+        with without_native():
+            super().train(gradient_steps, batch_size)
+
+
+class AutogradBDPI(BatchedBDPI):
     """The same batched update in plain PyTorch: gradients by autograd, ``optimizer.step()``."""
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
@@ -62,7 +89,7 @@ class AutogradBDPI(BDPI):
             regression._ACTIVATIONS, bdpi_module.step_function = hand_written, lean_step
 
 
-class NaiveCriticsBDPI(BDPI):
+class NaiveCriticsBDPI(BatchedBDPI):
     """The same critic update, one small network at a time: 2 N_c modules and optimizers."""
 
     def _setup_model(self) -> None:
@@ -141,7 +168,8 @@ def main() -> None:
     for name in args.settings:
         env, kw = SETTINGS[name]["env"], SETTINGS[name]["kwargs"]
         models = {
-            "batched": BDPI("MlpPolicy", env, seed=0, **kw),
+            "fused": BDPI("MlpPolicy", env, seed=0, **kw),
+            "batched": BatchedBDPI("MlpPolicy", env, seed=0, **kw),
             "autograd": AutogradBDPI("MlpPolicy", env, seed=0, **kw),
             "naive loop": NaiveLoopBDPI("MlpPolicy", env, seed=0, **kw),
             "naive critics": NaiveCriticsBDPI("MlpPolicy", env, seed=0, **kw),
@@ -158,9 +186,9 @@ def main() -> None:
         for variant, rate in results.items():
             spread = f"{min(rounds[variant]):.1f}-{max(rounds[variant]):.1f}"
             print(f"{name:<13}{variant:<14}{rate:>12.1f}{rate / results['naive loop']:>10.2f}{spread:>14}", flush=True)
+        for variant, short in (("naive loop", "naive"), ("naive critics", "n.crit"), ("batched", "batched")):
+            print(f"{name:<13}{'fused/' + short:<14}{results['fused'] / results[variant]:>12.2f}x")
         print(f"{name:<13}{'batched/naive':<14}{results['batched'] / results['naive loop']:>12.2f}x")
-        print(f"{name:<13}{'batched/n.crit':<14}{results['batched'] / results['naive critics']:>12.2f}x")
-        print(f"{name:<13}{'batched/autog.':<14}{results['batched'] / results['autograd']:>12.2f}x")
 
 
 if __name__ == "__main__":

@@ -94,26 +94,36 @@ inline float horizontal_sum(vf v) {
   return sum;
 }
 
-// tanh(x) = expm1(2|x|) / (expm1(2|x|) + 2) with the sign of x; expm1(y) = 2^n (e^r - 1) + 2^n - 1
-// for y = n ln2 + r, |r| <= ln2 / 2, and e^r - 1 by its Taylor series to r^7 (error < 1e-7
-// relative). Accurate to a few float ulps everywhere, small |x| included.
+// e^y = 2^n (1 + q) for y = n ln2 + r, |r| <= ln2 / 2, with q = e^r - 1 = r P(r), P of degree 5
+// fitted to (e^r - 1) / r (relative error 1.1e-8, below float's 6e-8); for -87 < y < 88
+struct ExpParts {
+  vf two_n, q;
+};
+inline ExpParts exp_parts(vf y) {
+  const vi n = __builtin_convertvector(y * 1.44269504f + 128.5f, vi) - 128;  // round(y / ln2): a floor, >= 0 first
+  const vf nf = __builtin_convertvector(n, vf);
+  const vf r = (y - nf * 0.693145752f) - nf * 1.42860677e-6f;  // ln2 in two parts
+  vf q = vf{} + 1.38814253e-3f;
+  q = q * r + 8.36904651e-3f;
+  q = q * r + 4.16672476e-2f;
+  q = q * r + 1.66665065e-1f;
+  q = q * r + 4.99999978e-1f;
+  q = q * r + 1.00000001f;
+  return {(vf)((n + 127) << 23), q * r};
+}
+
+inline vf exp_v(vf y) {
+  const ExpParts e = exp_parts(y);
+  return e.two_n + e.two_n * e.q;
+}
+
+// tanh(x) = expm1(2|x|) / (expm1(2|x|) + 2) with the sign of x, expm1(y) = 2^n q + 2^n - 1:
+// accurate to a few float ulps everywhere, small |x| included
 inline vf tanh_v(vf x) {
   const vi sign_mask = vi{} + int32_t(0x80000000u);
   const vf y = 2.0f * (vf)((vi)x & ~sign_mask);
-  const vf y_clamped = y < 18.0f ? y : 18.0f;  // tanh(9) = 1 in float
-  const vi n = __builtin_convertvector(y_clamped * 1.44269504f + 0.5f, vi);  // round(y / ln2), y >= 0
-  const vf nf = __builtin_convertvector(n, vf);
-  const vf r = (y_clamped - nf * 0.693145752f) - nf * 1.42860677e-6f;  // ln2 in two parts
-  vf q = vf{} + 1.0f / 5040.0f;
-  q = q * r + 1.0f / 720.0f;
-  q = q * r + 1.0f / 120.0f;
-  q = q * r + 1.0f / 24.0f;
-  q = q * r + 1.0f / 6.0f;
-  q = q * r + 0.5f;
-  q = q * r + 1.0f;
-  q = q * r;  // e^r - 1
-  const vf two_n = (vf)((n + 127) << 23);
-  const vf expm1 = two_n * q + (two_n - 1.0f);
+  const ExpParts e = exp_parts(y < 18.0f ? y : 18.0f);  // tanh(9) = 1 in float
+  const vf expm1 = e.two_n * e.q + (e.two_n - 1.0f);
   const vf t = expm1 / (expm1 + 2.0f);
   return (vf)((vi)t | ((vi)x & sign_mask));
 }
@@ -165,9 +175,12 @@ constexpr int kChunk = 256;  // samples per forward/backward block: their hidden
 // vectors and output gradients of one chunk of samples
 struct Scratch {
   Packed grad;
-  std::vector<vf> h;     // (kChunk, vectors)
-  std::vector<float> e;  // (kChunk, out): d loss / d output
-  explicit Scratch(const Shape& s) : grad(s), h(size_t(kChunk) * grad.vectors), e(size_t(kChunk) * s.out) {}
+  std::vector<vf> h;      // (kChunk, vectors)
+  std::vector<float> e;   // (kChunk, out): the outputs, then d loss / d output
+  std::vector<vf> probs;  // (kChunk, out), in whole vectors: the softmax's probabilities
+  explicit Scratch(const Shape& s)
+      : grad(s), h(size_t(kChunk) * grad.vectors), e(size_t(kChunk) * s.out),
+        probs((size_t(kChunk) * s.out + kLanes - 1) / kLanes) {}
 };
 
 // Input and output sizes, fixed at compile time for the common shapes (so that the loops over
@@ -180,14 +193,13 @@ struct Dims {
 };
 constexpr int kMaxDims = 64;  // inputs and outputs at most (checked by the caller)
 
-// The loss and gradients of `n` (<= kChunk) samples, added to k.grad. output_gradient(b, o)
-// turns sample b's output o into d loss / d o in place and returns its squared error.
+// The loss and gradients of `n` (<= kChunk) samples, added to k.grad. output_gradient(e, k)
+// turns the outputs e (n, out) into d loss / d output in place and returns their squared error.
 template <int kIn, int kOut, class OutputGradient>
 double chunk_pass(const Packed& net, Dims<kIn, kOut> dims, const float* x, int n, bool relu, Scratch& k,
                   OutputGradient output_gradient) {
   const int V = net.vectors, I = dims.in(), A = dims.out();
   constexpr int kI = kIn > 0 ? kIn : kMaxDims, kA = kOut > 0 ? kOut : kMaxDims;
-  double squared_error = 0.0;
   // Forward, sample by sample: h = tanh(W1 x + b1), o = W2 h + b2
   for (int b = 0; b < n; ++b) {
     const float* xb = x + int64_t(b) * I;
@@ -197,19 +209,16 @@ double chunk_pass(const Packed& net, Dims<kIn, kOut> dims, const float* x, int n
       for (int i = 0; i < I; ++i) acc += net.w1t[size_t(i) * V + v] * xb[i];
       hb[v] = relu ? (acc > 0.0f ? acc : 0.0f) : tanh_v(acc);
     }
-    float o[kA];
     for (int a = 0; a < A; ++a) {
       const vf* __restrict w = net.w2.data() + size_t(a) * V;
       vf acc{};
       for (int v = 0; v < V; ++v) acc += w[v] * hb[v];
-      o[a] = horizontal_sum(acc) + net.b2[a];
-    }
-    squared_error += output_gradient(b, o);
-    for (int a = 0; a < A; ++a) {
-      k.e[size_t(b) * A + a] = o[a];
-      k.grad.b2[a] += o[a];
+      k.e[size_t(b) * A + a] = horizontal_sum(acc) + net.b2[a];
     }
   }
+  const double squared_error = output_gradient(n, k);
+  for (int b = 0; b < n; ++b)
+    for (int a = 0; a < A; ++a) k.grad.b2[a] += k.e[size_t(b) * A + a];
   // Backward, hidden block by hidden block, so that its gradients accumulate in registers:
   // d = (W2^T e) * f'(h); dW2 += e h^T; db1 += d; dW1 += d x^T
   for (int v = 0; v < V; ++v) {
@@ -248,7 +257,7 @@ double samples_pass(const Packed& net, const float* x, int n, bool relu, Scratch
     for (int begin = 0; begin < n; begin += kChunk) {
       const int size = std::min(kChunk, n - begin);
       squared_error += chunk_pass(net, dims, x + int64_t(begin) * net.in, size, relu, k,
-                                  [&](int b, float* o) { return output_gradient(begin + b, o); });
+                                  [&](int size, Scratch& k) { return output_gradient(begin, size, k); });
     }
   };
   const int shape = net.in * 100 + net.out;
@@ -262,18 +271,18 @@ double samples_pass(const Packed& net, const float* x, int n, bool relu, Scratch
   return squared_error;
 }
 
-// Squared error of the critic's output; o <- scale (o - t)
+// Squared error of the critic's outputs; e <- scale (e - t)
 struct SquaredError {
   const float* targets;  // (B, out)
   int n_out;
   float scale;
-  double operator()(int b, float* o) const {
-    const float* target = targets + int64_t(b) * n_out;
+  double operator()(int begin, int n, Scratch& k) const {
+    const float* target = targets + int64_t(begin) * n_out;
     double sum = 0.0;
-    for (int a = 0; a < n_out; ++a) {
-      const float e = o[a] - target[a];
+    for (int j = 0; j < n * n_out; ++j) {
+      const float e = k.e[j] - target[j];
       sum += double(e) * e;
-      o[a] = e * scale;
+      k.e[j] = e * scale;
     }
     return sum;
   }
@@ -285,28 +294,39 @@ struct SoftmaxSquaredError {
   const float* targets;  // (B, out)
   int n_out;
   float scale;
-  double operator()(int b, float* z) const {
-    const float* target = targets + int64_t(b) * n_out;
-    float z_max = z[0];
-    for (int a = 1; a < n_out; ++a) z_max = std::max(z_max, z[a]);
-    const float lower = z_max - kLogitRange;
-    float p[kMaxDims], total = 0.0f;
-    for (int a = 0; a < n_out; ++a) {
-      p[a] = std::exp(std::max(z[a], lower) - z_max);
-      total += p[a];
+  double operator()(int begin, int n, Scratch& k) const {
+    const int A = n_out;
+    const float* target = targets + int64_t(begin) * A;
+    float* __restrict z = k.e.data();
+    float* __restrict p = reinterpret_cast<float*>(k.probs.data());
+    for (int b = 0; b < n; ++b) {  // p <- bounded logits minus their maximum, in [-40, 0]
+      float z_max = z[b * A];
+      for (int a = 1; a < A; ++a) z_max = std::max(z_max, z[b * A + a]);
+      for (int a = 0; a < A; ++a) p[b * A + a] = std::max(z[b * A + a] - z_max, -kLogitRange);
     }
+    const int vectors = (n * A + kLanes - 1) / kLanes;
+    for (int j = n * A; j < vectors * kLanes; ++j) p[j] = 0.0f;
+    for (int v = 0; v < vectors; ++v) k.probs[v] = exp_v(k.probs[v]);  // the chunk's exponentials at once
     double sum = 0.0;
-    float g[kMaxDims], dot = 0.0f;
-    for (int a = 0; a < n_out; ++a) {
-      p[a] /= total;
-      const float e = p[a] - target[a];
-      sum += double(e) * e;
-      g[a] = e * scale;
-      dot += g[a] * p[a];
-    }
-    for (int a = 0; a < n_out; ++a) {
-      const float grad = p[a] * (g[a] - dot);
-      z[a] = (z[a] < lower || std::fabs(grad) < kGradientFlush) ? 0.0f : grad;
+    for (int b = 0; b < n; ++b) {
+      float* pb = p + b * A;
+      float* zb = z + b * A;
+      float total = 0.0f;
+      for (int a = 0; a < A; ++a) total += pb[a];
+      float g[kMaxDims], dot = 0.0f;
+      for (int a = 0; a < A; ++a) {
+        pb[a] /= total;
+        const float e = pb[a] - target[b * A + a];
+        sum += double(e) * e;
+        g[a] = e * scale;
+        dot += g[a] * pb[a];
+      }
+      float z_max = zb[0];
+      for (int a = 1; a < A; ++a) z_max = std::max(z_max, zb[a]);
+      for (int a = 0; a < A; ++a) {
+        const float grad = pb[a] * (g[a] - dot);
+        zb[a] = (zb[a] < z_max - kLogitRange || std::fabs(grad) < kGradientFlush) ? 0.0f : grad;
+      }
     }
     return sum;
   }

@@ -11,9 +11,9 @@ from torch import nn
 
 from sb3_bdpi import BDPI
 from sb3_bdpi.bdpi import native
-from sb3_bdpi.bdpi.ensemble import EnsembleMLP
+from sb3_bdpi.bdpi.ensemble import EnsembleMLP, mlp_t, stacked_forward
 from sb3_bdpi.bdpi.optim import step_function
-from sb3_bdpi.bdpi.regression import EnsembleRegression, SoftmaxRegression
+from sb3_bdpi.bdpi.regression import EnsembleRegression, SoftmaxRegression, bounded_logits
 
 pytestmark = pytest.mark.skipif(native.library() is None, reason="no C++ compiler: BDPI uses the PyTorch fits")
 
@@ -98,6 +98,27 @@ def test_fit_softmax_matches_pytorch(n_in, hidden, n_out, activation):
     fused_loss = native.fit_softmax(params(fused), fused[1], x, target, fused_optimizer, epochs)
     assert fused_loss == pytest.approx(loss.item(), rel=1e-5)
     assert_same_state(net, optimizer, fused, fused_optimizer)
+
+
+@SHAPES
+@ACTIVATIONS
+def test_forward_matches_pytorch(n_in, hidden, n_out, activation):
+    th.manual_seed(4)
+    q_a, q_b = EnsembleMLP(5, n_in, n_out, [hidden], activation), EnsembleMLP(5, n_in, n_out, [hidden], activation)
+    x = th.randn(5, 300, n_in)  # more than one chunk of samples per member
+    net = nn.Sequential(nn.Linear(n_in, hidden), activation(), nn.Linear(hidden, n_out))
+    net_params = [(net[0].weight, net[0].bias), (net[2].weight, net[2].bias)]
+    with th.no_grad():
+        net[2].weight.mul_(30.0)  # some logits more than 40 apart
+        expected = [mlp_t(x.transpose(1, 2), mlp.params, mlp.activation).transpose(1, 2) for mlp in (q_a, q_b)]
+        expected_probs = th.softmax(bounded_logits(mlp_t(x[0].t(), net_params, net[1])), dim=0).t()
+        th.testing.assert_close(q_a(x), expected[0], **TOLERANCE)
+        th.testing.assert_close(stacked_forward(x, [q_a, q_b]), th.stack(expected), **TOLERANCE)
+        probs = native.forward(net_params, net[1], x[0], softmax=True)
+        th.testing.assert_close(probs, expected_probs, rtol=1e-4, atol=1e-5)
+        with pytest.raises(ValueError, match="out must be a contiguous float32 tensor of shape"):
+            native.forward(q_a.params, q_a.activation, x, out=th.empty(5, 300, n_out + 1))
+    assert native.forward(q_a.params, q_a.activation, x) is None, "autograd is recording: not covered"
 
 
 def test_fits_not_covered_change_nothing():

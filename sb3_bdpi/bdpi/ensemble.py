@@ -19,6 +19,8 @@ from typing import Any
 import torch as th
 from torch import nn
 
+from sb3_bdpi.bdpi import native
+
 # (weight, bias) of a layer in feature-major form: (..., out, in) and (..., out, 1)
 Layer = tuple[th.Tensor, th.Tensor]
 
@@ -93,6 +95,9 @@ class EnsembleMLP(nn.Module):
 
     def forward(self, x: th.Tensor) -> th.Tensor:
         """(n, batch, in) -> (n, batch, out)."""
+        out = native.forward(self.params, self.activation, x)  # one C++ pass, where it applies
+        if out is not None:
+            return out
         # The output is small (a few actions): a contiguous copy keeps later reductions over
         # actions (argmax, gather) fast
         return mlp_t(x.transpose(1, 2), self.params, self.activation).transpose(1, 2).contiguous()
@@ -131,6 +136,9 @@ def stacked_forward(x: th.Tensor, mlps: list[EnsembleMLP]) -> th.Tensor:
     :return: outputs of shape (k, n, batch, out)
     """
     k, n = len(mlps), x.shape[0]
+    out = x.new_empty((k, *x.shape[:-1], mlps[0].layers[-1].out_features))
+    if all(native.forward(mlp.params, mlp.activation, x, out=out[i]) is not None for i, mlp in enumerate(mlps)):
+        return out
     params = [
         (th.cat([mlp.layers[i].weight for mlp in mlps]), th.cat([mlp.layers[i].bias for mlp in mlps]))
         for i in range(len(mlps[0].layers))

@@ -193,17 +193,13 @@ struct Dims {
 };
 constexpr int kMaxDims = 64;  // inputs and outputs at most (checked by the caller)
 
-// The loss and gradients of `n` (<= kChunk) samples, added to k.grad. output_gradient(e, k)
-// turns the outputs e (n, out) into d loss / d output in place and returns their squared error.
-template <int kIn, int kOut, class OutputGradient>
-double chunk_pass(const Packed& net, Dims<kIn, kOut> dims, const float* x, int n, bool relu, Scratch& k,
-                  OutputGradient output_gradient) {
+// Forward, sample by sample: h = tanh(W1 x + b1) into h (n, vectors), o = W2 h + b2 into out (n, out)
+template <int kIn, int kOut>
+void forward_chunk(const Packed& net, Dims<kIn, kOut> dims, const float* x, int n, bool relu, vf* h, float* out) {
   const int V = net.vectors, I = dims.in(), A = dims.out();
-  constexpr int kI = kIn > 0 ? kIn : kMaxDims, kA = kOut > 0 ? kOut : kMaxDims;
-  // Forward, sample by sample: h = tanh(W1 x + b1), o = W2 h + b2
   for (int b = 0; b < n; ++b) {
     const float* xb = x + int64_t(b) * I;
-    vf* __restrict hb = k.h.data() + size_t(b) * V;
+    vf* __restrict hb = h + size_t(b) * V;
     for (int v = 0; v < V; ++v) {
       vf acc = net.b1[v];
       for (int i = 0; i < I; ++i) acc += net.w1t[size_t(i) * V + v] * xb[i];
@@ -213,9 +209,19 @@ double chunk_pass(const Packed& net, Dims<kIn, kOut> dims, const float* x, int n
       const vf* __restrict w = net.w2.data() + size_t(a) * V;
       vf acc{};
       for (int v = 0; v < V; ++v) acc += w[v] * hb[v];
-      k.e[size_t(b) * A + a] = horizontal_sum(acc) + net.b2[a];
+      out[size_t(b) * A + a] = horizontal_sum(acc) + net.b2[a];
     }
   }
+}
+
+// The loss and gradients of `n` (<= kChunk) samples, added to k.grad. output_gradient(e, k)
+// turns the outputs e (n, out) into d loss / d output in place and returns their squared error.
+template <int kIn, int kOut, class OutputGradient>
+double chunk_pass(const Packed& net, Dims<kIn, kOut> dims, const float* x, int n, bool relu, Scratch& k,
+                  OutputGradient output_gradient) {
+  const int V = net.vectors, I = dims.in(), A = dims.out();
+  constexpr int kI = kIn > 0 ? kIn : kMaxDims, kA = kOut > 0 ? kOut : kMaxDims;
+  forward_chunk(net, dims, x, n, relu, k.h.data(), k.e.data());
   const double squared_error = output_gradient(n, k);
   for (int b = 0; b < n; ++b)
     for (int a = 0; a < A; ++a) k.grad.b2[a] += k.e[size_t(b) * A + a];
@@ -249,26 +255,50 @@ double chunk_pass(const Packed& net, Dims<kIn, kOut> dims, const float* x, int n
   return squared_error;
 }
 
-// All samples [0, n), in chunks; dispatches to a kernel compiled for the shape when there is one
+// f(dims) with the sizes fixed at compile time for the common shapes, else read at run time
+template <class F>
+void with_dims(const Packed& net, F f) {
+  switch (net.in * 100 + net.out) {
+    case 402: f(Dims<4, 2>{}); break;  // CartPole
+    case 804: f(Dims<8, 4>{}); break;  // LunarLander
+    case 603: f(Dims<6, 3>{}); break;  // Acrobot
+    case 203: f(Dims<2, 3>{}); break;  // MountainCar
+    default: f(Dims<0, 0>{net.in, net.out});
+  }
+}
+
+// The loss and gradients of all samples [0, n), in chunks
 template <class OutputGradient>
 double samples_pass(const Packed& net, const float* x, int n, bool relu, Scratch& k, OutputGradient output_gradient) {
   double squared_error = 0.0;
-  auto run = [&](auto dims) {
+  with_dims(net, [&](auto dims) {
     for (int begin = 0; begin < n; begin += kChunk) {
       const int size = std::min(kChunk, n - begin);
       squared_error += chunk_pass(net, dims, x + int64_t(begin) * net.in, size, relu, k,
                                   [&](int size, Scratch& k) { return output_gradient(begin, size, k); });
     }
-  };
-  const int shape = net.in * 100 + net.out;
-  switch (shape) {
-    case 402: run(Dims<4, 2>{}); break;    // CartPole
-    case 804: run(Dims<8, 4>{}); break;    // LunarLander
-    case 603: run(Dims<6, 3>{}); break;    // Acrobot
-    case 203: run(Dims<2, 3>{}); break;    // MountainCar
-    default: run(Dims<0, 0>{net.in, net.out});
-  }
+  });
   return squared_error;
+}
+
+// softmax(bounded logits) of n samples' logits z (n, A) into k.probs, as regression.py's
+// bounded_logits and torch.softmax compute it; the chunk's exponentials at once, in vectors
+inline float* softmax_chunk(const float* z, int n, int A, Scratch& k) {
+  float* __restrict p = reinterpret_cast<float*>(k.probs.data());
+  for (int b = 0; b < n; ++b) {  // p <- bounded logits minus their maximum, in [-40, 0]
+    float z_max = z[b * A];
+    for (int a = 1; a < A; ++a) z_max = std::max(z_max, z[b * A + a]);
+    for (int a = 0; a < A; ++a) p[b * A + a] = std::max(z[b * A + a] - z_max, -kLogitRange);
+  }
+  const int vectors = (n * A + kLanes - 1) / kLanes;
+  for (int j = n * A; j < vectors * kLanes; ++j) p[j] = 0.0f;
+  for (int v = 0; v < vectors; ++v) k.probs[v] = exp_v(k.probs[v]);
+  for (int b = 0; b < n; ++b) {
+    float total = 0.0f;
+    for (int a = 0; a < A; ++a) total += p[b * A + a];
+    for (int a = 0; a < A; ++a) p[b * A + a] /= total;
+  }
+  return p;
 }
 
 // Squared error of the critic's outputs; e <- scale (e - t)
@@ -298,24 +328,13 @@ struct SoftmaxSquaredError {
     const int A = n_out;
     const float* target = targets + int64_t(begin) * A;
     float* __restrict z = k.e.data();
-    float* __restrict p = reinterpret_cast<float*>(k.probs.data());
-    for (int b = 0; b < n; ++b) {  // p <- bounded logits minus their maximum, in [-40, 0]
-      float z_max = z[b * A];
-      for (int a = 1; a < A; ++a) z_max = std::max(z_max, z[b * A + a]);
-      for (int a = 0; a < A; ++a) p[b * A + a] = std::max(z[b * A + a] - z_max, -kLogitRange);
-    }
-    const int vectors = (n * A + kLanes - 1) / kLanes;
-    for (int j = n * A; j < vectors * kLanes; ++j) p[j] = 0.0f;
-    for (int v = 0; v < vectors; ++v) k.probs[v] = exp_v(k.probs[v]);  // the chunk's exponentials at once
+    const float* __restrict p = softmax_chunk(z, n, A, k);
     double sum = 0.0;
     for (int b = 0; b < n; ++b) {
-      float* pb = p + b * A;
+      const float* pb = p + b * A;
       float* zb = z + b * A;
-      float total = 0.0f;
-      for (int a = 0; a < A; ++a) total += pb[a];
       float g[kMaxDims], dot = 0.0f;
       for (int a = 0; a < A; ++a) {
-        pb[a] /= total;
         const float e = pb[a] - target[b * A + a];
         sum += double(e) * e;
         g[a] = e * scale;
@@ -400,7 +419,36 @@ void run_threads(int n_threads, Work work) {
 
 extern "C" {
 
-int bdpi_fused_fit_version() { return 1; }
+int bdpi_fused_fit_version() { return 2; }
+
+// Outputs (N, B, out) of n_members networks, each on its own inputs x (N, B, in); with
+// `softmax`, the probabilities softmax(bounded logits). params: 4 pointers to the (N, ...)
+// tensors. Returns 0, or -1 if n_in or n_out is too large.
+int bdpi_forward(int n_members, int n_in, int n_hidden, int n_out, int batch, const float* x, float** params,
+                 float* out, int relu, int softmax, int n_threads) {
+  if (n_in > kMaxDims || n_out > kMaxDims) return -1;
+  const Shape s{n_in, n_hidden, n_out};
+  const Layers param{{params[0], params[1], params[2], params[3]}};
+  const int chunks = (batch + kChunk - 1) / kChunk, items = n_members * chunks;  // (member, chunk) pairs
+  run_threads(std::max(1, std::min(n_threads, items)), [&](int t, int team, auto) {
+    FlushDenormals flush;
+    Packed net(s);
+    Scratch k(s);
+    int packed = -1;
+    for (int item = t; item < items; item += team) {
+      const int member = item / chunks, begin = (item % chunks) * kChunk, n = std::min(kChunk, batch - begin);
+      if (member != packed) net.pack(param.offset(s, packed = member));
+      const int64_t row = int64_t(member) * batch + begin;
+      float* o = out + row * n_out;
+      with_dims(net, [&](auto dims) { forward_chunk(net, dims, x + row * n_in, n, relu != 0, k.h.data(), o); });
+      if (softmax) {
+        const float* p = softmax_chunk(o, n, n_out, k);
+        std::copy(p, p + int64_t(n) * n_out, o);
+      }
+    }
+  });
+  return 0;
+}
 
 // Fit each of n_members networks to its own targets for `epochs` Adam steps.
 // params/grads/exp_avg/exp_avg_sq: 4 pointers each to the ensemble's (N, ...) tensors.

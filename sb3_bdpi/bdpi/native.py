@@ -35,10 +35,10 @@ from pathlib import Path
 import torch as th
 from torch import nn
 
-from sb3_bdpi.bdpi.ensemble import Layer
+Layer = tuple[th.Tensor, th.Tensor]  # as in sb3_bdpi.bdpi.ensemble, which uses this module
 
 SOURCE = Path(__file__).with_name("fused_fit.cpp")
-VERSION = 1  # bdpi_fused_fit_version() of the source this module calls
+VERSION = 2  # bdpi_fused_fit_version() of the source this module calls
 # The translation unit is compiled with -ffast-math (vectorised tanh, reassociated sums) but
 # linked without it: linking with it would set flush-to-zero for the whole process
 COMPILE_FLAGS = ["-O3", "-march=native", "-mprefer-vector-width=512", "-ffast-math", "-std=c++17", "-fPIC", "-pthread"]
@@ -129,7 +129,55 @@ def library() -> ctypes.CDLL | None:
     lib.bdpi_fit_ensemble.argtypes = [ctypes.c_int] * 5 + [ctypes.c_void_p] * 2 + common
     lib.bdpi_fit_softmax.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 2 + common
     lib.bdpi_fit_ensemble.restype = lib.bdpi_fit_softmax.restype = ctypes.c_double
+    lib.bdpi_forward.argtypes = [ctypes.c_int] * 5 + [ctypes.c_void_p, pointers, ctypes.c_void_p] + [ctypes.c_int] * 3
+    lib.bdpi_forward.restype = ctypes.c_int
     return lib
+
+
+def forward(
+    params: list[Layer], activation: nn.Module, x: th.Tensor, out: th.Tensor | None = None, softmax: bool = False
+) -> th.Tensor | None:
+    """The outputs of a one-hidden-layer MLP, or of an ensemble of them, without autograd.
+
+    :param params: an ensemble's layers, weights (N, out, in) and biases (N, out, 1), on inputs
+        x (N, B, in); or one MLP's ``nn.Linear`` layers on inputs x (B, in)
+    :param out: where to write the outputs, x.shape[:-1] + (out,), contiguous; else a new tensor
+    :param softmax: return softmax(bounded logits), as the actor does
+        (:func:`sb3_bdpi.bdpi.regression.bounded_logits`)
+    :return: the outputs, or None if not covered (autograd is recording, another activation,
+        device, dtype or depth): the caller computes them with tensor operations then
+    """
+    tensors = [p for layer in params for p in layer]
+    if th.is_grad_enabled() and any(p.requires_grad for p in tensors):
+        return None
+    if len(params) != 2 or type(activation) not in _ACTIVATIONS or max(x.shape[-1], tensors[2].shape[-2]) > MAX_DIMS:
+        return None
+    x = x.contiguous()
+    if any(t.device.type != "cpu" or t.dtype != th.float32 or not t.is_contiguous() for t in [*tensors, x]):
+        return None
+    lib = library() if enabled() else None
+    if lib is None:
+        return None
+    (w1, _), (w2, _) = params
+    shape = x.shape[:-1] + w2.shape[-2:-1]
+    if out is None:
+        out = x.new_empty(shape)
+    elif out.shape != shape or not out.is_contiguous() or out.dtype != th.float32:
+        raise ValueError(f"out must be a contiguous float32 tensor of shape {tuple(shape)}, got {tuple(out.shape)}")
+    lib.bdpi_forward(
+        x.shape[0] if x.dim() == 3 else 1,
+        w1.shape[-1],
+        w1.shape[-2],
+        w2.shape[-2],
+        x.shape[-2],
+        x.data_ptr(),
+        (ctypes.c_void_p * 4)(*(t.data_ptr() for t in tensors)),
+        out.data_ptr(),
+        _ACTIVATIONS[type(activation)],
+        int(softmax),
+        th.get_num_threads(),
+    )
+    return out
 
 
 def fit_ensemble(

@@ -18,6 +18,7 @@ from stable_baselines3.common.torch_layers import (
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from sb3_bdpi.bdpi import native
 from sb3_bdpi.bdpi.ensemble import EnsembleMLP, Layer, mlp_t, stacked_forward
 from sb3_bdpi.bdpi.regression import bounded_logits
 
@@ -44,6 +45,9 @@ class Actor(nn.Module):
         return [(layer.weight, layer.bias) for layer in self.logits if isinstance(layer, nn.Linear)]
 
     def forward(self, features: th.Tensor) -> th.Tensor:
+        probs = native.forward(self.params, self.activation, features, softmax=True)  # one C++ pass, where it applies
+        if probs is not None:
+            return probs
         # Feature-major, (|A|, n): PyTorch's CPU softmax over a short last dimension (a handful
         # of actions) costs ~20x more than over a long leading one
         logits_t = bounded_logits(mlp_t(features.t(), self.params, self.activation))

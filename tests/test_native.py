@@ -159,6 +159,23 @@ def test_build_failure_warns_and_falls_back(monkeypatch, tmp_path):
         native.library.cache_clear()
 
 
+def test_portable_build_when_tuning_is_refused(monkeypatch, tmp_path):
+    """A compiler that refuses the CPU-tuned flags gets the portable build (its own threads)."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.setattr(native, "TUNING_FLAGS", ["-fno-such-flag-sb3-bdpi"])
+    native.library.cache_clear()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            assert native.library() is not None
+        assert len(list(tmp_path.rglob("*.so"))) == 1
+        test_fit_ensemble_matches_pytorch(8, 256, 4, nn.Tanh, 0.0)
+        test_fit_softmax_matches_pytorch(4, 100, 2, nn.Tanh)
+    finally:
+        monkeypatch.undo()
+        native.library.cache_clear()
+
+
 def test_build_is_cached(monkeypatch, tmp_path):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     compiler = native._compiler()

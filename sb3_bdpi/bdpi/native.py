@@ -41,8 +41,10 @@ SOURCE = Path(__file__).with_name("fused_fit.cpp")
 VERSION = 2  # bdpi_fused_fit_version() of the source this module calls
 # The translation unit is compiled with -ffast-math (vectorised tanh, reassociated sums) but
 # linked without it: linking with it would set flush-to-zero for the whole process
-COMPILE_FLAGS = ["-O3", "-march=native", "-mprefer-vector-width=512", "-ffast-math", "-std=c++17", "-fPIC", "-pthread"]
+COMPILE_FLAGS = ["-O3", "-ffast-math", "-std=c++17", "-fPIC", "-pthread"]
 LINK_FLAGS = ["-shared", "-pthread"]
+# This CPU's vector units, AVX-512 where present (1.6x faster than 8-lane vectors here)
+TUNING_FLAGS = ["-march=native", "-mprefer-vector-width=512"]
 MAX_DIMS = 64  # inputs and outputs at most (kMaxDims in fused_fit.cpp)
 _ACTIVATIONS = {nn.Tanh: 0, nn.ReLU: 1}  # the kernel's `relu` flag
 
@@ -70,26 +72,34 @@ def _cache_dir() -> Path:
     return Path(root) / "sb3_bdpi"
 
 
-def _threading_flags() -> list[str]:
-    """OpenMP when torch's own threads are OpenMP's: the kernels then run on torch's thread pool."""
-    if "parallel backend: OpenMP" in th.__config__.parallel_info():
-        return ["-fopenmp", "-DBDPI_OPENMP"]
-    return []
+def _flag_sets() -> list[tuple[list[str], list[str]]]:
+    """(compile, link) flags, best first: tuned for this CPU and run on torch's own OpenMP
+    threads (where torch's are OpenMP's), then portable (for compilers that refuse the first)."""
+    threading = ["-fopenmp", "-DBDPI_OPENMP"] if "parallel backend: OpenMP" in th.__config__.parallel_info() else []
+    return [(COMPILE_FLAGS + TUNING_FLAGS + threading, LINK_FLAGS + threading), (COMPILE_FLAGS, LINK_FLAGS)]
 
 
 def _build(compiler: str) -> Path:
-    """Compile the source (once per source, compiler and CPU) and return the library's path."""
+    """Compile the source (once per source, compiler, flags and CPU); return the library's path."""
     version = subprocess.run([compiler, "--version"], capture_output=True, text=True, check=True).stdout
-    threading = _threading_flags()
-    compile_flags, link_flags = COMPILE_FLAGS + threading, LINK_FLAGS + threading
-    key = hashlib.sha256(
-        "\n".join(
-            [SOURCE.read_text(), compiler, version, " ".join(compile_flags + link_flags), _cpu_fingerprint()]
-        ).encode()
-    ).hexdigest()[:16]
-    library = _cache_dir() / f"fused_fit-{key}.so"
-    if library.exists():
-        return library
+    errors = []
+    for compile_flags, link_flags in _flag_sets():
+        key = hashlib.sha256(
+            "\n".join(
+                [SOURCE.read_text(), compiler, version, " ".join(compile_flags + link_flags), _cpu_fingerprint()]
+            ).encode()
+        ).hexdigest()[:16]
+        library = _cache_dir() / f"fused_fit-{key}.so"
+        try:
+            if not library.exists():
+                _compile(compiler, compile_flags, link_flags, library)
+            return library
+        except RuntimeError as error:
+            errors.append(str(error))
+    raise RuntimeError("\n".join(errors))
+
+
+def _compile(compiler: str, compile_flags: list[str], link_flags: list[str], library: Path) -> None:
     library.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=library.parent) as tmp:
         obj, built = Path(tmp) / "fused_fit.o", Path(tmp) / "fused_fit.so"
@@ -101,7 +111,6 @@ def _build(compiler: str) -> Path:
             if result.returncode != 0:
                 raise RuntimeError(f"{' '.join(command)} failed:\n{result.stderr[-2000:]}")
         os.replace(built, library)  # atomic: concurrent processes never load a half-written file
-    return library
 
 
 @lru_cache(maxsize=1)

@@ -121,6 +121,46 @@ def test_forward_matches_pytorch(n_in, hidden, n_out, activation):
     assert native.forward(q_a.params, q_a.activation, x) is None, "autograd is recording: not covered"
 
 
+def test_forward_leaves_to_pytorch_what_it_cannot_do():
+    th.manual_seed(5)
+    q = EnsembleMLP(3, 4, 2, [8], nn.Tanh)
+    actor_net = nn.Sequential(nn.Linear(4, 8), nn.Tanh(), nn.Linear(8, 2))
+    actor_params = [(actor_net[0].weight, actor_net[0].bias), (actor_net[2].weight, actor_net[2].bias)]
+    with th.no_grad():
+        assert native.forward(q.params, q.activation, th.randn(2, 6, 4)) is None, "2 inputs for 3 members"
+        assert native.forward(q.params, q.activation, th.randn(3, 6, 5)) is None, "5 features for 4 inputs"
+        assert native.forward(actor_params, nn.Tanh(), th.randn(3, 6, 4)) is None, "3-d inputs for one MLP"
+        assert native.forward(q.params, q.activation, th.randn(3, 6, 4).double()) is None
+        # a trace records tensor operations only: it must not capture an opaque C++ call
+        traced = th.jit.trace(q, th.randn(3, 6, 4), check_trace=False)
+        x = th.randn(3, 6, 4)
+        th.testing.assert_close(traced(x), q(x), **TOLERANCE)
+    for p in q.parameters():
+        p.requires_grad_(False)
+    x = th.randn(3, 6, 4, requires_grad=True)  # frozen network, gradient wanted for the input
+    q(x).sum().backward()
+    assert x.grad is not None and x.grad.abs().sum() > 0
+
+
+def test_nan_stays_nan():
+    th.manual_seed(6)
+    x = th.randn(3, 6, 4)
+    x[1, 2, 0] = float("nan")
+    for activation in (nn.Tanh, nn.ReLU):
+        q = EnsembleMLP(3, 4, 2, [8], activation)
+        with th.no_grad():
+            out = q(x)
+        assert out[1, 2].isnan().all() and not out[0].isnan().any() and not out[1, 3].isnan().any()
+
+
+def test_fit_marks_parameters_modified():
+    mlp = EnsembleMLP(3, 4, 2, [8], nn.Tanh)
+    optimizer = adam_with_state(mlp)
+    versions = [p._version for p in mlp.parameters()]
+    assert native.fit_ensemble(mlp.params, mlp.activation, th.randn(3, 8, 4), th.randn(3, 8, 2), optimizer, 2)
+    assert all(p._version > v for p, v in zip(mlp.parameters(), versions))
+
+
 def test_fits_not_covered_change_nothing():
     th.manual_seed(2)
     x, target = th.randn(3, 8, 4), th.randn(3, 8, 2)
@@ -130,11 +170,14 @@ def test_fits_not_covered_change_nothing():
         "SGD": (EnsembleMLP(3, 4, 2, [8], nn.Tanh), lambda m: th.optim.SGD(m.parameters(), lr=0.1)),
         "no Adam state yet": (EnsembleMLP(3, 4, 2, [8], nn.Tanh), lambda m: th.optim.Adam(m.parameters())),
         "float64": (EnsembleMLP(3, 4, 2, [8], nn.Tanh).double(), adam_with_state),
+        "targets for 2 members": (EnsembleMLP(3, 4, 2, [8], nn.Tanh), adam_with_state),
     }
     for name, (mlp, make_optimizer) in cases.items():
         optimizer = make_optimizer(mlp)
         before = [p.detach().clone() for p in mlp.parameters()]
-        inputs = (x.double(), target.double()) if name == "float64" else (x, target)
+        inputs = {"float64": (x.double(), target.double()), "targets for 2 members": (x, target[:2])}.get(
+            name, (x, target)
+        )
         assert native.fit_ensemble(mlp.params, mlp.activation, *inputs, optimizer, 3) is None, name
         assert all(th.equal(p, q) for p, q in zip(mlp.parameters(), before)), name
 
@@ -178,10 +221,10 @@ def test_portable_build_when_tuning_is_refused(monkeypatch, tmp_path):
 
 def test_build_is_cached(monkeypatch, tmp_path):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
-    compiler = native._compiler()
-    first = native._build(compiler)
+    compiler, flags = native._compiler(), native._flag_sets()[0]
+    first = native._build(compiler, *flags)
     mtime = os.stat(first).st_mtime_ns
-    assert native._build(compiler) == first and os.stat(first).st_mtime_ns == mtime
+    assert native._build(compiler, *flags) == first and os.stat(first).st_mtime_ns == mtime
 
 
 def test_bdpi_trains_the_same_with_and_without_native(monkeypatch):

@@ -23,6 +23,9 @@
 #include <cstdint>
 #include <thread>
 #include <vector>
+#ifdef BDPI_OPENMP
+#include <omp.h>
+#endif
 #if defined(__x86_64__) || defined(__i386__)
 #include <immintrin.h>
 #define BDPI_X86 1
@@ -60,14 +63,15 @@ void adam_step(float* param, const float* grad, float* exp_avg, float* exp_avg_s
                const Adam& o) {
   const double bias_correction1 = 1.0 - std::pow(o.beta1, step);
   const double bias_correction2_sqrt = std::sqrt(1.0 - std::pow(o.beta2, step));
-  const float step_size = float(o.lr / bias_correction1), c2 = float(bias_correction2_sqrt);
-  const float b1 = float(o.beta1), b2 = float(o.beta2), eps = float(o.eps), wd = float(o.weight_decay);
+  const float step_size = float(o.lr / bias_correction1), root_c2 = float(bias_correction2_sqrt);
+  const float b2 = float(o.beta2), eps = float(o.eps), wd = float(o.weight_decay);
+  const float w1 = float(1.0 - o.beta1), w2 = float(1.0 - o.beta2);  // rounded as torch rounds them
   for (int64_t k = 0; k < n; ++k) {
     float g = grad[k];
     if (wd != 0.0f) g += wd * param[k];
-    exp_avg[k] += (1.0f - b1) * (g - exp_avg[k]);
-    exp_avg_sq[k] = b2 * exp_avg_sq[k] + (1.0f - b2) * g * g;
-    param[k] -= step_size * exp_avg[k] / (std::sqrt(exp_avg_sq[k]) / c2 + eps);
+    exp_avg[k] += w1 * (g - exp_avg[k]);  // exp_avg.lerp_(g, 1 - beta1)
+    exp_avg_sq[k] = b2 * exp_avg_sq[k] + w2 * g * g;
+    param[k] -= step_size * exp_avg[k] / (std::sqrt(exp_avg_sq[k]) / root_c2 + eps);
   }
 }
 
@@ -124,8 +128,8 @@ inline vf tanh_v(vf x) {
   const vf y = 2.0f * (vf)((vi)x & ~sign_mask);
   const ExpParts e = exp_parts(y < 18.0f ? y : 18.0f);  // tanh(9) = 1 in float
   const vf expm1 = e.two_n * e.q + (e.two_n - 1.0f);
-  const vf t = expm1 / (expm1 + 2.0f);
-  return (vf)((vi)t | ((vi)x & sign_mask));
+  const vf t = (vf)((vi)(expm1 / (expm1 + 2.0f)) | ((vi)x & sign_mask));
+  return x != x ? x : t;  // NaN stays NaN, as in torch
 }
 
 // One network in the layout of the per-sample pass: layer 1 transposed, (in, vectors), so
@@ -203,7 +207,7 @@ void forward_chunk(const Packed& net, Dims<kIn, kOut> dims, const float* x, int 
     for (int v = 0; v < V; ++v) {
       vf acc = net.b1[v];
       for (int i = 0; i < I; ++i) acc += net.w1t[size_t(i) * V + v] * xb[i];
-      hb[v] = relu ? (acc > 0.0f ? acc : 0.0f) : tanh_v(acc);
+      hb[v] = relu ? (acc < 0.0f ? 0.0f : acc) : tanh_v(acc);  // relu(NaN) = NaN
     }
     for (int a = 0; a < A; ++a) {
       const vf* __restrict w = net.w2.data() + size_t(a) * V;
@@ -284,7 +288,7 @@ double samples_pass(const Packed& net, const float* x, int n, bool relu, Scratch
 // softmax(bounded logits) of n samples' logits z (n, A) into k.probs, as regression.py's
 // bounded_logits and torch.softmax compute it; the chunk's exponentials at once, in vectors
 inline float* softmax_chunk(const float* z, int n, int A, Scratch& k) {
-  float* __restrict p = reinterpret_cast<float*>(k.probs.data());
+  float* p = reinterpret_cast<float*>(k.probs.data());  // also written as vectors below
   for (int b = 0; b < n; ++b) {  // p <- bounded logits minus their maximum, in [-40, 0]
     float z_max = z[b * A];
     for (int a = 1; a < A; ++a) z_max = std::max(z_max, z[b * A + a]);
@@ -365,7 +369,6 @@ struct FlushDenormals {
 // Threads come from the OpenMP runtime torch already uses (the same libgomp.so.1 is loaded
 // once per process): a thread pool of our own would compete for the cores with torch's idle
 // workers, which spin for a while after each parallel torch operation.
-#include <omp.h>
 
 // work(thread, team size, barrier) on every thread of a team of (at most) n_threads
 template <class Work>
@@ -464,7 +467,7 @@ double bdpi_fit_ensemble(int n_members, int n_in, int n_hidden, int n_out, int b
   const Layers param{{params[0], params[1], params[2], params[3]}}, grad{{grads[0], grads[1], grads[2], grads[3]}};
   const Layers m{{exp_avg[0], exp_avg[1], exp_avg[2], exp_avg[3]}};
   const Layers v{{exp_avg_sq[0], exp_avg_sq[1], exp_avg_sq[2], exp_avg_sq[3]}};
-  const float scale = 2.0f / float(n_out * batch);
+  const float scale = 2.0f / float(int64_t(n_out) * batch);
   n_threads = std::max(1, std::min(n_threads, n_members));
   std::vector<double> losses(n_members, 0.0);
 

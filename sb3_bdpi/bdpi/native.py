@@ -39,13 +39,15 @@ Layer = tuple[th.Tensor, th.Tensor]  # as in sb3_bdpi.bdpi.ensemble, which uses 
 
 SOURCE = Path(__file__).with_name("fused_fit.cpp")
 VERSION = 2  # bdpi_fused_fit_version() of the source this module calls
-# The translation unit is compiled with -ffast-math (vectorised tanh, reassociated sums) but
-# linked without it: linking with it would set flush-to-zero for the whole process
-COMPILE_FLAGS = ["-O3", "-ffast-math", "-std=c++17", "-fPIC", "-pthread"]
+# The translation unit is compiled with -ffast-math (reassociated, vectorised sums) but keeps
+# NaN and infinities (so NaN inputs give NaN outputs, as in torch), and is linked without it:
+# linking with it would set flush-to-zero for the whole process
+COMPILE_FLAGS = ["-O3", "-ffast-math", "-fno-finite-math-only", "-std=c++17", "-fPIC", "-pthread"]
 LINK_FLAGS = ["-shared", "-pthread"]
 # This CPU's vector units, AVX-512 where present (1.6x faster than 8-lane vectors here)
 TUNING_FLAGS = ["-march=native", "-mprefer-vector-width=512"]
 MAX_DIMS = 64  # inputs and outputs at most (kMaxDims in fused_fit.cpp)
+BUILD_TIMEOUT_S = 300
 _ACTIVATIONS = {nn.Tanh: 0, nn.ReLU: 1}  # the kernel's `relu` flag
 
 
@@ -79,22 +81,32 @@ def _flag_sets() -> list[tuple[list[str], list[str]]]:
     return [(COMPILE_FLAGS + TUNING_FLAGS + threading, LINK_FLAGS + threading), (COMPILE_FLAGS, LINK_FLAGS)]
 
 
-def _build(compiler: str) -> Path:
+def _build(compiler: str, compile_flags: list[str], link_flags: list[str]) -> Path:
     """Compile the source (once per source, compiler, flags and CPU); return the library's path."""
-    version = subprocess.run([compiler, "--version"], capture_output=True, text=True, check=True).stdout
+    version = subprocess.run(
+        [compiler, "--version"], capture_output=True, text=True, check=True, timeout=BUILD_TIMEOUT_S
+    ).stdout
+    key = hashlib.sha256(
+        "\n".join(
+            [SOURCE.read_text(), compiler, version, " ".join(compile_flags + link_flags), _cpu_fingerprint()]
+        ).encode()
+    ).hexdigest()[:16]
+    library = _cache_dir() / f"fused_fit-{key}.so"
+    if not library.exists():
+        _compile(compiler, compile_flags, link_flags, library)
+    return library
+
+
+def _load(compiler: str) -> ctypes.CDLL:
+    """The first flag set that builds and loads, or RuntimeError with every attempt's error."""
     errors = []
     for compile_flags, link_flags in _flag_sets():
-        key = hashlib.sha256(
-            "\n".join(
-                [SOURCE.read_text(), compiler, version, " ".join(compile_flags + link_flags), _cpu_fingerprint()]
-            ).encode()
-        ).hexdigest()[:16]
-        library = _cache_dir() / f"fused_fit-{key}.so"
         try:
-            if not library.exists():
-                _compile(compiler, compile_flags, link_flags, library)
-            return library
-        except RuntimeError as error:
+            lib = ctypes.CDLL(str(_build(compiler, compile_flags, link_flags)))
+            if lib.bdpi_fused_fit_version() != VERSION:
+                raise RuntimeError(f"fused_fit version {lib.bdpi_fused_fit_version()}, expected {VERSION}")
+            return lib
+        except (OSError, RuntimeError, subprocess.SubprocessError) as error:
             errors.append(str(error))
     raise RuntimeError("\n".join(errors))
 
@@ -107,7 +119,7 @@ def _compile(compiler: str, compile_flags: list[str], link_flags: list[str], lib
             [compiler, *compile_flags, "-c", str(SOURCE), "-o", str(obj)],
             [compiler, *link_flags, str(obj), "-o", str(built), "-lm"],
         ):
-            result = subprocess.run(command, capture_output=True, text=True)
+            result = subprocess.run(command, capture_output=True, text=True, timeout=BUILD_TIMEOUT_S)
             if result.returncode != 0:
                 raise RuntimeError(f"{' '.join(command)} failed:\n{result.stderr[-2000:]}")
         os.replace(built, library)  # atomic: concurrent processes never load a half-written file
@@ -122,9 +134,7 @@ def library() -> ctypes.CDLL | None:
     if compiler is None:
         return None
     try:
-        lib = ctypes.CDLL(str(_build(compiler)))
-        if lib.bdpi_fused_fit_version() != VERSION:
-            raise RuntimeError(f"fused_fit version {lib.bdpi_fused_fit_version()}, expected {VERSION}")
+        lib = _load(compiler)
     except (OSError, RuntimeError, subprocess.SubprocessError) as error:
         warnings.warn(
             f"sb3_bdpi: the fused CPU kernels are unavailable ({error}); training uses the PyTorch "
@@ -156,24 +166,20 @@ def forward(
     :return: the outputs, or None if not covered (autograd is recording, another activation,
         device, dtype or depth): the caller computes them with tensor operations then
     """
-    tensors = [p for layer in params for p in layer]
-    if th.is_grad_enabled() and any(p.requires_grad for p in tensors):
-        return None
-    if len(params) != 2 or type(activation) not in _ACTIVATIONS or max(x.shape[-1], tensors[2].shape[-2]) > MAX_DIMS:
+    if not _covered(params, activation, x):
         return None
     x = x.contiguous()
-    if any(t.device.type != "cpu" or t.dtype != th.float32 or not t.is_contiguous() for t in [*tensors, x]):
-        return None
     lib = library() if enabled() else None
     if lib is None:
         return None
+    tensors = [p for layer in params for p in layer]
     (w1, _), (w2, _) = params
     shape = x.shape[:-1] + w2.shape[-2:-1]
     if out is None:
         out = x.new_empty(shape)
     elif out.shape != shape or not out.is_contiguous() or out.dtype != th.float32:
         raise ValueError(f"out must be a contiguous float32 tensor of shape {tuple(shape)}, got {tuple(out.shape)}")
-    lib.bdpi_forward(
+    status = lib.bdpi_forward(
         x.shape[0] if x.dim() == 3 else 1,
         w1.shape[-1],
         w1.shape[-2],
@@ -186,7 +192,7 @@ def forward(
         int(softmax),
         th.get_num_threads(),
     )
-    return out
+    return out if status == 0 else None
 
 
 def fit_ensemble(
@@ -233,19 +239,16 @@ def _fit(
     optimizer: th.optim.Optimizer,
     epochs: int,
 ) -> float | None:
+    if not _covered(params, activation, x, target):
+        return None
     tensors = [p for layer in params for p in layer]
     x, target = x.contiguous(), target.contiguous()
     adam = _adam_options(optimizer, tensors)
-    if adam is None or len(params) != 2 or type(activation) not in _ACTIVATIONS:
-        return None
-    if x.shape[-1] > MAX_DIMS or target.shape[-1] > MAX_DIMS:
+    if adam is None:
         return None
     states = [optimizer.state[p] for p in tensors]
     moments = [s[name] for s in states for name in ("exp_avg", "exp_avg_sq")]
-    if any(
-        t.device.type != "cpu" or t.dtype != th.float32 or not t.is_contiguous()
-        for t in [*tensors, *moments, x, target]
-    ):
+    if any(t.device.type != "cpu" or t.dtype != th.float32 or not t.is_contiguous() for t in moments):
         return None
     lib = library() if enabled() else None
     if lib is None:
@@ -277,8 +280,45 @@ def _fit(
         _ACTIVATIONS[type(activation)],
         th.get_num_threads(),
     )
+    if loss < 0:  # sizes the kernel does not take (prevented by _covered)
+        raise RuntimeError(f"{kernel} refused inputs {tuple(x.shape)} and layers {[tuple(t.shape) for t in tensors]}")
     th._foreach_add_([s["step"] for s in states], float(epochs))
+    for t in [*tensors, *moments]:  # written through raw pointers: tell autograd they changed
+        th.autograd.graph.increment_version(t)
     return loss
+
+
+def _covered(params: list[Layer], activation: nn.Module, x: th.Tensor, target: th.Tensor | None = None) -> bool:
+    """Whether the kernels compute this case: two layers of matching shapes, Tanh or ReLU,
+    float32 CPU tensors, for a forward (no ``target``) nothing for autograd to record, and no
+    tracing, scripting or compiling. A fit (with ``target``) takes x as data, detached."""
+    if len(params) != 2 or type(activation) not in _ACTIVATIONS:
+        return False
+    (w1, b1), (w2, b2) = params
+    tensors = [w1, b1, w2, b2, x] + ([] if target is None else [target])
+    if any(t.device.type != "cpu" or t.dtype != th.float32 for t in tensors):
+        return False
+    if target is None and th.is_grad_enabled() and any(t.requires_grad for t in tensors):
+        return False  # a forward that autograd must record (fits write their own gradients)
+    if th.jit.is_tracing() or th.jit.is_scripting() or th.compiler.is_compiling() or _is_functorch(x):
+        return False  # those cannot see a call through ctypes
+    if not all(p.is_contiguous() for p in (w1, b1, w2, b2)) or max(w1.shape[-1], w2.shape[-2]) > MAX_DIMS:
+        return False
+    n_in, hidden, n_out = w1.shape[-1], w1.shape[-2], w2.shape[-2]
+    if w1.dim() == 3:  # an ensemble of N: (N, out, in) weights, (N, out, 1) biases, (N, B, in) inputs
+        n = w1.shape[0]
+        layers_ok = w2.shape == (n, n_out, hidden) and b1.shape == (n, hidden, 1) and b2.shape == (n, n_out, 1)
+    else:  # one MLP, nn.Linear's layouts, (B, in) inputs
+        layers_ok = w1.dim() == 2 and w2.shape == (n_out, hidden) and b1.shape == (hidden,) and b2.shape == (n_out,)
+    if not layers_ok or x.dim() != w1.dim() or x.shape[-1] != n_in or (w1.dim() == 3 and x.shape[0] != w1.shape[0]):
+        return False
+    return target is None or target.shape == x.shape[:-1] + (n_out,)
+
+
+def _is_functorch(x: th.Tensor) -> bool:
+    """A vmap/grad-transformed tensor (no storage to hand to C++)."""
+    check = getattr(getattr(th._C, "_functorch", None), "is_functorch_wrapped_tensor", None)
+    return bool(check(x)) if check is not None else False
 
 
 def _adam_options(optimizer: th.optim.Optimizer, tensors: list[th.Tensor]) -> tuple[float, ...] | None:

@@ -7,7 +7,7 @@ For each setting it prints env steps/s of ``model.learn`` (after the warm-up, wi
 training epoch per env step) for:
 
 - ``fused``: sb3_bdpi's BDPI as it trains by default: the critic ensemble and the actor fitted
-  by the C++ kernels of ``sb3_bdpi.bdpi.native`` (one pass per sample, Adam in place);
+  by the C++ kernels of ``sb3_bdpi.bdpi.native`` (one pass per chunk of samples, Adam in place);
 - ``batched``: the same update as tensor operations (``SB3_BDPI_NATIVE=0``, and the default
   of earlier releases): the critic ensemble as one batched tensor computation, with the
   hand-written gradients of ``sb3_bdpi.bdpi.regression`` and the lean Adam step of

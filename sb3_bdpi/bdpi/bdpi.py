@@ -404,7 +404,7 @@ class BDPI(OffPolicyAlgorithm):
                     self.critic_epochs,
                 )
             )
-            if fused_loss is not None:  # the same fit in one C++ pass per sample (sb3_bdpi.bdpi.native)
+            if fused_loss is not None:  # the same fit in C++ (sb3_bdpi.bdpi.native)
                 loss = th.tensor(fused_loss)
                 continue
             # Each critic fits its own MSE; their sum keeps every critic's gradient its own
@@ -452,7 +452,7 @@ class BDPI(OffPolicyAlgorithm):
         )
         if fused_loss is None:
             loss = self._fit_actor_pytorch(obs, features, target_t)
-        else:  # the same fit in one C++ pass per sample (sb3_bdpi.bdpi.native)
+        else:  # the same fit in C++ (sb3_bdpi.bdpi.native)
             loss = th.tensor(fused_loss)
         with th.no_grad():
             probs = actor(actor.features_extractor(obs) if trainable else features)

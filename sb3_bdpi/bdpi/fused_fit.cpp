@@ -1,16 +1,19 @@
-// BDPI's two regressions for one-hidden-layer MLPs, fused into one pass per sample (CPU).
+// BDPI's two regressions for one-hidden-layer MLPs, fused into one pass per chunk of samples (CPU).
 //
 // Every env step BDPI fits the Q^A of all critics (Eq. 2) and the actor (Eq. 4-5) for 20
 // epochs each. Written as tensor operations (sb3_bdpi/bdpi/regression.py), each epoch makes
-// about nine passes over a hidden-layer-sized tensor and about forty small kernel calls. Here a
-// sample's forward pass, output gradient and backward pass run back to back on a hidden vector
-// that stays in L1 cache; the weights and gradient accumulators of one network (a few KB)
-// stay there too. Adam (torch's formula, on torch's own state tensors) is applied in place.
+// about nine passes over a hidden-layer-sized tensor and about forty small kernel calls. Here,
+// for a chunk of 256 samples, the forward pass computes each sample's hidden vector in
+// registers (one store, into an L2-sized chunk buffer), the output gradients follow, and the
+// backward pass runs hidden block by hidden block over the chunk, so that the gradient
+// accumulators of a block stay in registers. Adam (torch's formula, on torch's own state
+// tensors) is applied in place after each epoch.
 //
 //  - bdpi_fit_ensemble: N independent networks, each its MSE on its own batch. The members are
 //    independent, so a thread fits its share of members for all epochs without synchronising.
 //  - bdpi_fit_softmax: one network, MSE between softmax(logits) and a target distribution
 //    (the actor). Threads split the batch; per epoch they meet twice to sum gradients and step.
+//  - bdpi_forward: outputs (or softmax probabilities) of N networks, no gradients.
 //
 // Layouts are nn.Linear's: w1 (H, I), b1 (H), w2 (A, H), b2 (A), per member for an ensemble.
 // Inputs and targets are batch-major: x (..., B, I), target (..., B, A).

@@ -1,13 +1,14 @@
-"""BDPI's regressions fused into one C++ pass per sample, for one-hidden-layer MLPs on the CPU.
+"""BDPI's regressions and forwards in C++, for one-hidden-layer MLPs on the CPU.
 
 :mod:`sb3_bdpi.bdpi.regression` writes a fit as tensor operations: each epoch makes about nine
 passes over a hidden-layer-sized tensor and some forty kernel calls, which bounds training
 at the seed paper's settings to ~30 env steps/s on a 2-core CPU. ``fused_fit.cpp`` computes the
-same loss, gradients and Adam step sample by sample, with the hidden vector, the weights and
-the gradient accumulators in L1 cache (docs/benchmarks.md has the figures).
+same loss, gradients and Adam step in one pass over each chunk of samples, with the weights
+and the gradient accumulators in registers and L1 cache, and computes the evaluation forwards
+the same way (docs/benchmarks.md has the figures).
 
-The source is compiled on first use with the system's C++ compiler (``$CXX``, else ``c++`` or
-``g++``; about two seconds) into ``$XDG_CACHE_HOME/sb3_bdpi`` (default ``~/.cache/sb3_bdpi``),
+The source is compiled on first use with the system's C++ compiler (``$CXX``, else ``c++``,
+``g++`` or ``clang++``; a few seconds) into ``$XDG_CACHE_HOME/sb3_bdpi`` (default ``~/.cache/sb3_bdpi``),
 one file per source, compiler and CPU, and loaded with :mod:`ctypes`. Without a compiler, or
 with ``SB3_BDPI_NATIVE=0``, BDPI trains with the PyTorch implementation; the results agree to
 float32 rounding (``tests/test_native.py``).

@@ -121,6 +121,23 @@ def test_forward_matches_pytorch(n_in, hidden, n_out, activation):
     assert native.forward(q_a.params, q_a.activation, x) is None, "autograd is recording: not covered"
 
 
+def test_tanh_within_a_few_ulps():
+    """The kernel's own tanh, on pre-activations from 1e-30 to 20 of either sign (one unit, weights 1)."""
+    q = EnsembleMLP(1, 1, 1, [1], nn.Tanh)
+    magnitudes = th.logspace(-30, np.log10(20.0), 20_000, dtype=th.float64)
+    x = th.cat([magnitudes, -magnitudes, th.zeros(1, dtype=th.float64)]).float()
+    with th.no_grad():
+        for w, b in q.params:
+            w.fill_(1.0)
+            b.zero_()
+        out = native.forward(q.params, q.activation, x.view(1, -1, 1))
+    assert out is not None
+    expected = th.tanh(x.double())
+    ulp = (th.nextafter(expected.abs().float(), th.tensor(np.inf)) - expected.abs().float()).double()
+    error_in_ulps = ((out.view(-1).double() - expected).abs() / ulp.clamp_min(1e-45)).max().item()
+    assert error_in_ulps <= 6.0
+
+
 def test_forward_leaves_to_pytorch_what_it_cannot_do():
     th.manual_seed(5)
     q = EnsembleMLP(3, 4, 2, [8], nn.Tanh)

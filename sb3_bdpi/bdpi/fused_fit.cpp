@@ -95,10 +95,16 @@ constexpr int kLanes = 8;
 typedef float vf __attribute__((vector_size(4 * kLanes)));
 typedef int32_t vi __attribute__((vector_size(4 * kLanes)));
 
+typedef float vf4 __attribute__((vector_size(16)));
+// Halves added until four lanes are left (under -ffast-math a plain loop over the lanes compiled to
+// ~35 shuffles and adds: a quarter of the output layer's time)
 inline float horizontal_sum(vf v) {
-  float sum = 0.0f;
-  for (int k = 0; k < kLanes; ++k) sum += v[k];
-  return sum;
+  constexpr int kQuarters = kLanes / 4;
+  vf4 q[kQuarters];
+  __builtin_memcpy(q, &v, sizeof v);
+  for (int width = kQuarters / 2; width > 0; width /= 2)
+    for (int k = 0; k < width; ++k) q[k] += q[k + width];
+  return (q[0][0] + q[0][2]) + (q[0][1] + q[0][3]);
 }
 
 // e^y = 2^n (1 + q) for y = n ln2 + r, |r| <= ln2 / 2, with q = e^r - 1 = r P(r), P of degree 5
@@ -124,15 +130,26 @@ inline vf exp_v(vf y) {
   return e.two_n + e.two_n * e.q;
 }
 
-// tanh(x) = expm1(2|x|) / (expm1(2|x|) + 2) with the sign of x, expm1(y) = 2^n q + 2^n - 1:
-// accurate to a few float ulps everywhere, small |x| included
+// tanh(x) = x P(x^2) / Q(x^2) on |x| <= 7.905 (beyond, tanh rounds to 1 within an ulp), P of
+// degree 6 and Q of degree 3: the coefficients of the rational approximation Eigen and XLA use.
+// Within 5 float ulps of tanh everywhere (tests/test_native.py), in 14 vector operations; the
+// expm1 form used before took 23 and, compiled with -ffast-math, lost the small |x| (the sum
+// 2^n q + (2^n - 1) was reassociated, giving tanh(1e-7) = 1.2e-7).
 inline vf tanh_v(vf x) {
-  const vi sign_mask = vi{} + int32_t(0x80000000u);
-  const vf y = 2.0f * (vf)((vi)x & ~sign_mask);
-  const ExpParts e = exp_parts(y < 18.0f ? y : 18.0f);  // tanh(9) = 1 in float
-  const vf expm1 = e.two_n * e.q + (e.two_n - 1.0f);
-  const vf t = (vf)((vi)(expm1 / (expm1 + 2.0f)) | ((vi)x & sign_mask));
-  return x != x ? x : t;  // NaN stays NaN, as in torch
+  const float c = 7.90531110763549805f;
+  x = x > c ? c : x;  // in this order NaN stays NaN
+  x = x < -c ? -c : x;
+  const vf x2 = x * x;
+  vf p = x2 * -2.76076847742355e-16f + 2.00018790482477e-13f;
+  p = p * x2 + -8.60467152213735e-11f;
+  p = p * x2 + 5.12229709037114e-08f;
+  p = p * x2 + 1.48572235717979e-05f;
+  p = p * x2 + 6.37261928875436e-04f;
+  p = p * x2 + 4.89352455891786e-03f;
+  vf q = x2 * 1.19825839466702e-06f + 1.18534705686654e-04f;
+  q = q * x2 + 2.26843463243900e-03f;
+  q = q * x2 + 4.89352518554385e-03f;
+  return x * p / q;
 }
 
 // One network in the layout of the per-sample pass: layer 1 transposed, (in, vectors), so
@@ -145,25 +162,35 @@ struct Packed {
       : in(s.in), hidden(s.hidden), out(s.out), vectors((s.hidden + kLanes - 1) / kLanes),
         w1t(size_t(in) * vectors), b1(vectors), w2(size_t(out) * vectors), b2(out) {}
 
-  // From nn.Linear layouts (the parameters, after each step)
+  // From nn.Linear layouts (the parameters, after each step). The padding units stay zero: the
+  // vectors start zeroed and nothing else writes a network's parameters.
   void pack(const Layers& p) {
-    zero();
-    for (int j = 0; j < hidden; ++j) {
-      for (int i = 0; i < in; ++i) w1t[size_t(i) * vectors + j / kLanes][j % kLanes] = p.p[0][int64_t(j) * in + i];
-      b1[j / kLanes][j % kLanes] = p.p[1][j];
-      for (int a = 0; a < out; ++a) w2[size_t(a) * vectors + j / kLanes][j % kLanes] = p.p[2][int64_t(a) * hidden + j];
+    const int stride = vectors * kLanes;
+    float* w1 = lanes(w1t);
+    for (int i = 0; i < in; ++i)
+      for (int j = 0; j < hidden; ++j) w1[i * stride + j] = p.p[0][int64_t(j) * in + i];
+    std::copy(p.p[1], p.p[1] + hidden, lanes(b1));
+    for (int a = 0; a < out; ++a) {
+      const float* row = p.p[2] + int64_t(a) * hidden;
+      std::copy(row, row + hidden, lanes(w2) + a * stride);
     }
     std::copy(p.p[3], p.p[3] + out, b2.begin());
   }
   // To nn.Linear layouts (the gradients, before each step)
   void unpack(const Layers& g) const {
-    for (int j = 0; j < hidden; ++j) {
-      for (int i = 0; i < in; ++i) g.p[0][int64_t(j) * in + i] = w1t[size_t(i) * vectors + j / kLanes][j % kLanes];
-      g.p[1][j] = b1[j / kLanes][j % kLanes];
-      for (int a = 0; a < out; ++a) g.p[2][int64_t(a) * hidden + j] = w2[size_t(a) * vectors + j / kLanes][j % kLanes];
+    const int stride = vectors * kLanes;
+    const float* w1 = lanes(w1t);
+    for (int j = 0; j < hidden; ++j)
+      for (int i = 0; i < in; ++i) g.p[0][int64_t(j) * in + i] = w1[i * stride + j];
+    std::copy(lanes(b1), lanes(b1) + hidden, g.p[1]);
+    for (int a = 0; a < out; ++a) {
+      const float* row = lanes(w2) + a * stride;
+      std::copy(row, row + hidden, g.p[2] + int64_t(a) * hidden);
     }
     std::copy(b2.begin(), b2.end(), g.p[3]);
   }
+  static float* lanes(std::vector<vf>& v) { return reinterpret_cast<float*>(v.data()); }
+  static const float* lanes(const std::vector<vf>& v) { return reinterpret_cast<const float*>(v.data()); }
   void zero() {
     for (auto* v : {&w1t, &b1, &w2}) std::fill(v->begin(), v->end(), vf{});
     std::fill(b2.begin(), b2.end(), 0.0f);
@@ -207,9 +234,12 @@ void forward_chunk(const Packed& net, Dims<kIn, kOut> dims, const float* x, int 
   for (int b = 0; b < n; ++b) {
     const float* xb = x + int64_t(b) * I;
     vf* __restrict hb = h + size_t(b) * V;
+    constexpr int kI = kIn > 0 ? kIn : kMaxDims;
+    vf xv[kI];  // the inputs, broadcast once per sample
+    for (int i = 0; i < I; ++i) xv[i] = vf{} + xb[i];
     for (int v = 0; v < V; ++v) {
       vf acc = net.b1[v];
-      for (int i = 0; i < I; ++i) acc += net.w1t[size_t(i) * V + v] * xb[i];
+      for (int i = 0; i < I; ++i) acc += net.w1t[size_t(i) * V + v] * xv[i];
       hb[v] = relu ? (acc < 0.0f ? 0.0f : acc) : tanh_v(acc);  // relu(NaN) = NaN
     }
     for (int a = 0; a < A; ++a) {

@@ -15,6 +15,14 @@ with its env step and episode index. Per run, two CSVs go to ``--out``:
 
 While a run is going they are written as ``...partial.csv`` (so a stopped run still leaves its
 curve, labelled partial); a finished run with the same budget is skipped on the next call.
+
+Runs longer than a sitting: off-policy runs on one env (BDPI, DQN) save a checkpoint (model with
+its optimizers, replay buffer, RNG states, the curves so far) under ``--out``/checkpoints/NAME at
+the first episode end after each evaluation point; a later call with the same budget resumes
+from it (``--no-resume`` refuses to, and starts the run again from step 0 only once the
+checkpoint is deleted by hand). The episode after a resume starts from a fresh reset, and the
+evaluation env is re-created, so a resumed run is not bit-identical to an uninterrupted one.
+The checkpoint is deleted when the run finishes.
 The plot goes to ``docs/_static/sample_efficiency.png`` and the table to
 ``docs/_bench_sample_efficiency.md``.
 
@@ -156,7 +164,7 @@ def train_one(job: dict) -> dict:
     """Train one (algo, env, seed); runs in a child process."""
     import torch as th
 
-    th.set_num_threads(1)
+    th.set_num_threads(job.get("threads", 1))
     warnings.filterwarnings("ignore", category=UserWarning)
     warnings.filterwarnings("ignore", category=DeprecationWarning)
     from stable_baselines3.common.callbacks import BaseCallback
@@ -174,10 +182,24 @@ def train_one(job: dict) -> dict:
     policy = kwargs.pop("policy")
     env = make_vec_env(env_id, n_envs=n_envs, seed=seed)
     eval_env = make_vec_env(env_id, n_envs=1, seed=seed + 10_000)
-    model = algo_class(algo)(policy, env, seed=seed, verbose=0, device="cpu", **kwargs)
     base = dict(algo=algo, env=env_id, seed=seed, budget=budget)
     evals: list[dict] = []
     episodes: list[dict] = []
+    checkpoint = Checkpoint(out / "checkpoints" / name, budget)
+    checkpointing = n_envs == 1 and algo != "ppo"
+    if not checkpoint.lock():
+        print(f"skip {algo} {env_id} s{seed}: another call is running it", flush=True)
+        return dict(job, wall_s=0.0, episodes=0)
+    if checkpointing and job.get("resume", True) and checkpoint.exists():
+        model, evals, episodes, elapsed = checkpoint.load(algo_class(algo), env, eval_partial, ep_partial)
+        start -= elapsed  # wall_s continues from the checkpoint (the time between calls is not counted)
+        print(f"[{algo} {env_id} s{seed}] resumed at step {model.num_timesteps}, {len(episodes)} episodes", flush=True)
+    elif checkpointing and checkpoint.exists():
+        raise RuntimeError(
+            f"{checkpoint.path} holds a checkpoint of this run and --no-resume was given: delete it first"
+        )
+    else:
+        model = algo_class(algo)(policy, env, seed=seed, verbose=0, device="cpu", **kwargs)
 
     def evaluate(point: int, step: int) -> None:
         mean, std = evaluate_policy(model, eval_env, n_eval_episodes=n_eval, deterministic=True)
@@ -201,11 +223,21 @@ def train_one(job: dict) -> dict:
         )
 
     class Recorder(BaseCallback):
-        next_eval = eval_freq
+        next_eval = int(evals[-1]["eval_point"]) + eval_freq if evals else eval_freq
+        checkpoint_due = False
+
+        def _on_rollout_start(self) -> None:
+            # here the last episode's final transition is in the buffer and trained on
+            if self.checkpoint_due:
+                checkpoint.save(model, evals, episodes, time.time() - start, eval_partial, ep_partial)
+                self.checkpoint_due = False
 
         def _on_step(self) -> bool:
             for info in self.locals.get("infos", []):
                 if "episode" in info:
+                    self.checkpoint_due = (
+                        checkpointing and bool(evals) and int(evals[-1]["eval_point"]) > checkpoint.step
+                    )
                     ep = info["episode"]
                     episodes.append(
                         dict(
@@ -223,15 +255,113 @@ def train_one(job: dict) -> dict:
                 self.next_eval = point + eval_freq
             return True
 
-    evaluate(0, 0)
-    model.learn(total_timesteps=budget, callback=Recorder())
+    if not evals:
+        evaluate(0, 0)
+    resumed = model.num_timesteps > 0
+    model.learn(total_timesteps=budget - model.num_timesteps, callback=Recorder(), reset_num_timesteps=not resumed)
     if int(evals[-1]["env_step"]) != model.num_timesteps:
         evaluate(model.num_timesteps, model.num_timesteps)
     write_csv(out / f"{name}__episodes.csv", EPISODE_FIELDS, episodes)
     write_csv(out / f"{name}__eval.csv", EVAL_FIELDS, evals)  # written last: marks the run finished
     for path in (eval_partial, ep_partial):
         path.unlink(missing_ok=True)
+    checkpoint.delete()
     return dict(job, wall_s=time.time() - start, episodes=len(episodes))
+
+
+class Checkpoint:
+    """A run's state at an episode boundary, so that a later call can continue it."""
+
+    def __init__(self, path: Path, budget: int):
+        self.path, self.budget = path, budget
+        self.step = -1  # env step of the last checkpoint written or read
+
+    def exists(self) -> bool:
+        return (self.path / "state.json").exists()
+
+    def save(
+        self, model, evals: list[dict], episodes: list[dict], elapsed: float, eval_csv: Path, ep_csv: Path
+    ) -> None:
+        import json
+        import pickle
+        import random
+        import shutil
+
+        import torch as th
+
+        # the curves first: they must hold everything up to the checkpoint's step
+        write_csv(eval_csv, EVAL_FIELDS, evals)
+        write_csv(ep_csv, EPISODE_FIELDS, episodes)
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        model.save(tmp / "model.zip")
+        model.save_replay_buffer(tmp / "replay_buffer.pkl")
+        rng = dict(torch=th.get_rng_state(), numpy=np.random.get_state(), python=random.getstate())
+        with open(tmp / "rng.pkl", "wb") as f:
+            pickle.dump(rng, f)
+        state = dict(budget=self.budget, env_step=model.num_timesteps, episodes=len(episodes), evals=len(evals))
+        state["elapsed_s"] = round(elapsed, 1)
+        (tmp / "state.json").write_text(json.dumps(state, indent=1) + "\n")
+        old = self.path.with_name(self.path.name + ".old")
+        shutil.rmtree(old, ignore_errors=True)
+        if self.path.exists():
+            os.replace(self.path, old)
+        os.replace(tmp, self.path)
+        shutil.rmtree(old, ignore_errors=True)
+        self.step = model.num_timesteps
+
+    def load(self, cls, env, eval_csv: Path, ep_csv: Path):
+        """(model, evals, episodes, elapsed wall seconds) as saved."""
+        import json
+        import pickle
+        import random
+
+        import torch as th
+
+        state = json.loads((self.path / "state.json").read_text())
+        if state["budget"] != self.budget:
+            raise RuntimeError(
+                f"{self.path} is a checkpoint of a run with a budget of {state['budget']:,} env steps, this call asks "
+                f"for {self.budget:,}: run with that budget, or delete the checkpoint to start again"
+            )
+        if not (eval_csv.exists() and ep_csv.exists()):
+            raise RuntimeError(f"{self.path} needs the run's partial curves {eval_csv.name} and {ep_csv.name}")
+        evals = [r for r in read_csv(eval_csv) if int(r["env_step"]) <= state["env_step"]]
+        episodes = [r for r in read_csv(ep_csv) if int(r["env_step"]) <= state["env_step"]]
+        if (len(evals), len(episodes)) != (state["evals"], state["episodes"]):
+            raise RuntimeError(f"{self.path}: the partial curves do not match the checkpoint (state.json)")
+        model = cls.load(self.path / "model.zip", env=env, device="cpu")
+        model.load_replay_buffer(self.path / "replay_buffer.pkl")
+        with open(self.path / "rng.pkl", "rb") as f:
+            rng = pickle.load(f)
+        th.set_rng_state(rng["torch"])
+        np.random.set_state(rng["numpy"])
+        random.setstate(rng["python"])
+        self.step = state["env_step"]
+        return model, evals, episodes, float(state["elapsed_s"])
+
+    def delete(self) -> None:
+        import shutil
+
+        shutil.rmtree(self.path, ignore_errors=True)
+        self.path.with_name(self.path.name + ".lock").unlink(missing_ok=True)
+        try:
+            self.path.parent.rmdir()  # the last one
+        except OSError:
+            pass
+
+    def lock(self) -> bool:
+        """Hold the run for this process (False: another call is running it)."""
+        import fcntl
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._lock = open(self.path.with_name(self.path.name + ".lock"), "w")
+        try:
+            fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return False
+        return True
 
 
 def finished(job: dict) -> bool:
@@ -280,6 +410,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     p.add_argument("--eval-episodes", type=int, default=5)
     p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--threads", type=int, default=1, help="torch threads per run")
+    p.add_argument(
+        "--no-resume", dest="resume", action="store_false", help="refuse to continue runs from their checkpoints"
+    )
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="folder for the CSVs")
     p.add_argument("--png", type=Path, default=DEFAULT_PNG)
     p.add_argument("--md", type=Path, default=DEFAULT_MD)
@@ -604,7 +738,8 @@ def write_report(args: argparse.Namespace) -> None:
             for r in invocations
         ],
         f"- Machine: {cpu}, {os.cpu_count()} cores, no GPU; Python {platform.python_version()}, torch "
-        f"{torch.__version__} (1 thread per run), stable-baselines3 {stable_baselines3.__version__}, "
+        f"{torch.__version__} (1 thread per run unless the command says --threads), "
+        f"stable-baselines3 {stable_baselines3.__version__}, "
         f"{', '.join(sorted({r['jobs'] for r in invocations})) or args.jobs} runs at once.",
         f"- Wall time of the invocations that ran to the end: "
         f"{sum(float(r['wall_s']) for r in invocations if r['wall_s']) / 60:.1f} min.",
@@ -646,6 +781,8 @@ def main(argv: list[str] | None = None) -> None:
                         eval_freq=eval_freq,
                         eval_episodes=args.eval_episodes,
                         out=str(args.out),
+                        threads=args.threads,
+                        resume=args.resume,
                     )
                     if finished(job):
                         print(f"skip {algo} {env_id} s{seed}: finished with budget {budget}")

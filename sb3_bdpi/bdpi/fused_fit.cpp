@@ -227,28 +227,47 @@ struct Dims {
 };
 constexpr int kMaxDims = 64;  // inputs and outputs at most (checked by the caller)
 
-// Forward, sample by sample: h = tanh(W1 x + b1) into h (n, vectors), o = W2 h + b2 into out (n, out)
-template <int kIn, int kOut>
-void forward_chunk(const Packed& net, Dims<kIn, kOut> dims, const float* x, int n, bool relu, vf* h, float* out) {
+// Forward of kSamples samples: h = tanh(W1 x + b1) into h (kSamples, vectors), o = W2 h + b2 into
+// out (kSamples, out). Several samples per pass over the weights interleave independent tanh
+// chains (4: ~5% faster than 1 on the critic fit)
+template <int kIn, int kOut, int kSamples>
+inline void forward_samples(const Packed& net, Dims<kIn, kOut> dims, const float* x, bool relu, vf* h, float* out) {
   const int V = net.vectors, I = dims.in(), A = dims.out();
-  for (int b = 0; b < n; ++b) {
-    const float* xb = x + int64_t(b) * I;
-    vf* __restrict hb = h + size_t(b) * V;
-    constexpr int kI = kIn > 0 ? kIn : kMaxDims;
-    vf xv[kI];  // the inputs, broadcast once per sample
-    for (int i = 0; i < I; ++i) xv[i] = vf{} + xb[i];
-    for (int v = 0; v < V; ++v) {
-      vf acc = net.b1[v];
-      for (int i = 0; i < I; ++i) acc += net.w1t[size_t(i) * V + v] * xv[i];
-      hb[v] = relu ? (acc < 0.0f ? 0.0f : acc) : tanh_v(acc);  // relu(NaN) = NaN
+  constexpr int kI = kIn > 0 ? kIn : kMaxDims;
+  vf xv[kSamples][kI];  // the inputs, broadcast once per sample
+  for (int s = 0; s < kSamples; ++s)
+    for (int i = 0; i < I; ++i) xv[s][i] = vf{} + x[s * I + i];
+  for (int v = 0; v < V; ++v) {
+    vf acc[kSamples];
+    for (int s = 0; s < kSamples; ++s) acc[s] = net.b1[v];
+    for (int i = 0; i < I; ++i) {
+      const vf w = net.w1t[size_t(i) * V + v];
+      for (int s = 0; s < kSamples; ++s) acc[s] += w * xv[s][i];
     }
+    for (int s = 0; s < kSamples; ++s)
+      h[size_t(s) * V + v] = relu ? (acc[s] < 0.0f ? 0.0f : acc[s]) : tanh_v(acc[s]);  // relu(NaN) = NaN
+  }
+  for (int s = 0; s < kSamples; ++s) {
+    const vf* hb = h + size_t(s) * V;
     for (int a = 0; a < A; ++a) {
       const vf* __restrict w = net.w2.data() + size_t(a) * V;
       vf acc{};
       for (int v = 0; v < V; ++v) acc += w[v] * hb[v];
-      out[size_t(b) * A + a] = horizontal_sum(acc) + net.b2[a];
+      out[size_t(s) * A + a] = horizontal_sum(acc) + net.b2[a];
     }
   }
+}
+
+// Forward of n samples, 4 at a time
+template <int kIn, int kOut>
+void forward_chunk(const Packed& net, Dims<kIn, kOut> dims, const float* x, int n, bool relu, vf* h, float* out) {
+  const int V = net.vectors, I = dims.in(), A = dims.out();
+  constexpr int kSamples = 4;
+  int b = 0;
+  for (; b + kSamples <= n; b += kSamples)
+    forward_samples<kIn, kOut, kSamples>(net, dims, x + int64_t(b) * I, relu, h + size_t(b) * V, out + size_t(b) * A);
+  for (; b < n; ++b)
+    forward_samples<kIn, kOut, 1>(net, dims, x + int64_t(b) * I, relu, h + size_t(b) * V, out + size_t(b) * A);
 }
 
 // The loss and gradients of `n` (<= kChunk) samples, added to k.grad. output_gradient(e, k)

@@ -117,6 +117,34 @@ def test_each_iteration_swaps_then_trains_only_q_a(n_iterations):
     assert int(model.policy.critic.a_slot) == (start_slot + n_iterations) % 2
 
 
+def test_every_iteration_bootstraps_from_the_current_q_a_and_q_b(monkeypatch):
+    """Iterations after the first reuse the last Q^B(s') as Q^A(s'): it must equal a fresh forward."""
+    import sb3_bdpi.bdpi.bdpi as bdpi_module
+
+    model = _model(n_critic_iterations=3)
+    seen = []
+
+    def checked_target(q_a_s, q_next, *args):
+        expected = model.policy.critic.forward_a_b(model.policy.critic_features(next_obs, True))
+        th.testing.assert_close(q_next, expected, rtol=0, atol=0)
+        seen.append(q_next.clone())
+        return critic_target(q_a_s, q_next, *args)
+
+    monkeypatch.setattr(bdpi_module, "critic_target", checked_target)
+    data = model.replay_buffer.sample(model.n_critics * model.batch_size)
+    next_obs = model.policy.preprocess(data.next_observations)
+    shape = (model.n_critics, model.batch_size, 1)
+    model._train_critics(
+        model.policy.preprocess(data.observations),
+        next_obs,
+        data.actions.long().view(shape),
+        data.rewards.view(shape),
+        data.dones.view(shape),
+    )
+    assert len(seen) == 3
+    assert th.equal(seen[1][0], seen[0][1]) and not th.equal(seen[1][1], seen[0][0]), "Q^B of iteration 1 was fitted"
+
+
 def test_critics_are_independent():
     """Every critic has its own minibatch and its own gradient: its update matches training it alone."""
     model = _model(n_critics=2, critic_epochs=3)

@@ -382,12 +382,16 @@ class BDPI(OffPolicyAlgorithm):
         trainable = policy.critic_features_trainable  # False for e.g. Flatten: features never change
         with th.no_grad():
             features, next_features = policy.critic_features(obs, True), policy.critic_features(next_obs, True)
+        q_next = None
         for iteration in range(self.n_critic_iterations):
             critic.swap()
             with th.no_grad():  # the target of this iteration, from Q^A_k and Q^B_k (Eq. 1-2)
                 if trainable and iteration > 0:  # the extractor has learnt since
                     features, next_features = policy.critic_features(obs, True), policy.critic_features(next_obs, True)
-                q_next = critic.forward_a_b(next_features)  # (2, N_c, B, |A|): Q^A, Q^B on s'
+                if q_next is None or trainable:
+                    q_next = critic.forward_a_b(next_features)  # (2, N_c, B, |A|): Q^A, Q^B on s'
+                else:  # Q^A is the last iteration's Q^B, not trained since: only Q^B (just fitted) is new
+                    q_next = th.stack([q_next[1], critic.q_b(next_features)])
                 target = critic_target(critic(features), q_next, actions, rewards, dones, self.gamma, self.critic_alpha)
                 target_t = target.transpose(1, 2)  # feature-major, as the critics compute
             for p in critic.q_b.parameters():  # only Q^A learns; Adam skips parameters without gradient

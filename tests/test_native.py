@@ -121,10 +121,13 @@ def test_forward_matches_pytorch(n_in, hidden, n_out, activation):
     assert native.forward(q_a.params, q_a.activation, x) is None, "autograd is recording: not covered"
 
 
-def test_tanh_within_a_few_ulps():
-    """The kernel's own tanh, on pre-activations from 1e-30 to 20 of either sign (one unit, weights 1)."""
+def assert_tanh_accurate() -> None:
+    """The kernel's own tanh (one unit, weights 1) within 5 ulps with FMA, 7 without, on
+    pre-activations from 1e-30 to 20 of either sign, densely where the error peaks (3.5 to 8.5)."""
     q = EnsembleMLP(1, 1, 1, [1], nn.Tanh)
-    magnitudes = th.logspace(-30, np.log10(20.0), 20_000, dtype=th.float64)
+    magnitudes = th.cat(
+        [th.logspace(-30, np.log10(20.0), 20_000, dtype=th.float64), th.linspace(3.5, 8.5, 200_000, dtype=th.float64)]
+    )
     x = th.cat([magnitudes, -magnitudes, th.zeros(1, dtype=th.float64)]).float()
     with th.no_grad():
         for w, b in q.params:
@@ -135,7 +138,25 @@ def test_tanh_within_a_few_ulps():
     expected = th.tanh(x.double())
     ulp = (th.nextafter(expected.abs().float(), th.tensor(np.inf)) - expected.abs().float()).double()
     error_in_ulps = ((out.view(-1).double() - expected).abs() / ulp.clamp_min(1e-45)).max().item()
-    assert error_in_ulps <= 6.0
+    assert error_in_ulps <= (5.0 if native.library().bdpi_fused_fit_fma() else 7.0)
+
+
+def test_tanh_within_a_few_ulps():
+    assert_tanh_accurate()
+
+
+def test_infinite_input_gives_what_torch_gives():
+    """Padding units (21 hidden units fill 2 vectors) must not turn 0 * inf into NaN outputs."""
+    th.manual_seed(7)
+    q = EnsembleMLP(2, 3, 2, [21], nn.Tanh)
+    x = th.randn(2, 5, 3)
+    x[0, 1, 2] = float("inf")
+    x[1, 3, 0] = -float("inf")
+    with th.no_grad():
+        expected = mlp_t(x.transpose(1, 2), q.params, q.activation).transpose(1, 2)
+        out = q(x)
+    assert not out.isnan().any()
+    th.testing.assert_close(out, expected, **TOLERANCE)
 
 
 def test_forward_leaves_to_pytorch_what_it_cannot_do():
@@ -231,6 +252,7 @@ def test_portable_build_when_tuning_is_refused(monkeypatch, tmp_path):
         assert len(list(tmp_path.rglob("*.so"))) == 1
         test_fit_ensemble_matches_pytorch(8, 256, 4, nn.Tanh, 0.0)
         test_fit_softmax_matches_pytorch(4, 100, 2, nn.Tanh)
+        assert_tanh_accurate()
     finally:
         monkeypatch.undo()
         native.library.cache_clear()

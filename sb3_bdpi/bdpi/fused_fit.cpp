@@ -130,10 +130,11 @@ inline vf exp_v(vf y) {
   return e.two_n + e.two_n * e.q;
 }
 
-// tanh(x) = x P(x^2) / Q(x^2) on |x| <= 7.905 (beyond, tanh rounds to 1 within an ulp), P of
-// degree 6 and Q of degree 3: the coefficients of the rational approximation Eigen and XLA use.
-// Within 5 float ulps of tanh everywhere (tests/test_native.py), in 14 vector operations; the
-// expm1 form used before took 23 and, compiled with -ffast-math, lost the small |x| (the sum
+// tanh(x) = x P(x^2) / Q(x^2) on |x| <= 7.905, P of degree 6 and Q of degree 3: the coefficients
+// of the rational approximation Eigen and XLA use. Beyond, the clamped value: 1 - 4 ulps (float's
+// tanh reaches 1 at 9.01). Within 5 float ulps of tanh with FMA (the tuned x86 builds), 7 without
+// (tests/test_native.py), in 14 arithmetic operations (16 AVX-512 instructions); the expm1 form
+// used before took 23 and, compiled with -ffast-math, lost the small |x| (the sum
 // 2^n q + (2^n - 1) was reassociated, giving tanh(1e-7) = 1.2e-7).
 inline vf tanh_v(vf x) {
   const float c = 7.90531110763549805f;
@@ -149,7 +150,7 @@ inline vf tanh_v(vf x) {
   vf q = x2 * 1.19825839466702e-06f + 1.18534705686654e-04f;
   q = q * x2 + 2.26843463243900e-03f;
   q = q * x2 + 4.89352518554385e-03f;
-  return x * p / q;
+  return x * (p / q);  // not (x p) / q: x p underflows for |x| < 2e-36
 }
 
 // One network in the layout of the per-sample pass: layer 1 transposed, (in, vectors), so
@@ -158,9 +159,12 @@ struct Packed {
   int in, hidden, out, vectors;
   std::vector<vf> w1t, b1, w2;
   std::vector<float> b2;
+  vi last_lanes;  // all ones in the last vector's lanes that hold hidden units, zero in its padding
   explicit Packed(const Shape& s)
       : in(s.in), hidden(s.hidden), out(s.out), vectors((s.hidden + kLanes - 1) / kLanes),
-        w1t(size_t(in) * vectors), b1(vectors), w2(size_t(out) * vectors), b2(out) {}
+        w1t(size_t(in) * vectors), b1(vectors), w2(size_t(out) * vectors), b2(out) {
+    for (int k = 0; k < kLanes; ++k) last_lanes[k] = (vectors - 1) * kLanes + k < hidden ? -1 : 0;
+  }
 
   // From nn.Linear layouts (the parameters, after each step). The padding units stay zero: the
   // vectors start zeroed and nothing else writes a network's parameters.
@@ -247,6 +251,9 @@ inline void forward_samples(const Packed& net, Dims<kIn, kOut> dims, const float
     for (int s = 0; s < kSamples; ++s)
       h[size_t(s) * V + v] = relu ? (acc[s] < 0.0f ? 0.0f : acc[s]) : tanh_v(acc[s]);  // relu(NaN) = NaN
   }
+  // A padding unit computes 0 * x: NaN for an infinite input, which the output sum would spread
+  if (net.hidden % kLanes)
+    for (int s = 0; s < kSamples; ++s) h[size_t(s) * V + V - 1] = (vf)((vi)h[size_t(s) * V + V - 1] & net.last_lanes);
   for (int s = 0; s < kSamples; ++s) {
     const vf* hb = h + size_t(s) * V;
     for (int a = 0; a < A; ++a) {
@@ -475,6 +482,15 @@ void run_threads(int n_threads, Work work) {
 extern "C" {
 
 int bdpi_fused_fit_version() { return 2; }
+
+// 1 if built with fused multiply-adds (tanh within 5 ulps; 7 without)
+int bdpi_fused_fit_fma() {
+#ifdef __FMA__
+  return 1;
+#else
+  return 0;
+#endif
+}
 
 // Outputs (N, B, out) of n_members networks, each on its own inputs x (N, B, in); with
 // `softmax`, the probabilities softmax(bounded logits). params: 4 pointers to the (N, ...)

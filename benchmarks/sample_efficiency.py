@@ -17,12 +17,17 @@ While a run is going they are written as ``...partial.csv`` (so a stopped run st
 curve, labelled partial); a finished run with the same budget is skipped on the next call.
 
 Runs longer than a sitting: off-policy runs on one env (BDPI, DQN) save a checkpoint (model with
-its optimizers, replay buffer, RNG states, the curves so far) under ``--out``/checkpoints/NAME at
-the first episode end after each evaluation point; a later call with the same budget resumes
-from it (``--no-resume`` refuses to, and starts the run again from step 0 only once the
-checkpoint is deleted by hand). The episode after a resume starts from a fresh reset, and the
-evaluation env is re-created, so a resumed run is not bit-identical to an uninterrupted one.
-The checkpoint is deleted when the run finishes.
+its optimizers, replay buffer, torch/numpy/random RNG states, the curves so far) under
+``--out``/checkpoints/NAME at the first rollout boundary after an episode end, once per
+evaluation point: for BDPI (train_freq 1) the step after the episode's last transition (stored
+and trained on); for DQN up to train_freq steps into the next episode, whose steps then stay in
+the buffer while that episode is cut at a resume and never recorded. A later call with the same
+budget, evaluation settings and hyperparameters resumes from it (checked before any run starts;
+``--no-resume`` refuses to, and the run starts again from step 0 only once the checkpoint is
+deleted by hand). A resume starts a fresh episode, reseeds the training env and action space
+with seed + env step, and re-creates the evaluation env, so a resumed run is not bit-identical
+to an uninterrupted one. The checkpoint is deleted when the run finishes; while the run is
+unfinished it is meant to be committed with the partial CSVs, so that a later sitting can go on.
 The plot goes to ``docs/_static/sample_efficiency.png`` and the table to
 ``docs/_bench_sample_efficiency.md``.
 
@@ -185,19 +190,16 @@ def train_one(job: dict) -> dict:
     base = dict(algo=algo, env=env_id, seed=seed, budget=budget)
     evals: list[dict] = []
     episodes: list[dict] = []
-    checkpoint = Checkpoint(out / "checkpoints" / name, budget)
+    checkpoint = checkpoint_of(job)
     checkpointing = n_envs == 1 and algo != "ppo"
     if not checkpoint.lock():
-        print(f"skip {algo} {env_id} s{seed}: another call is running it", flush=True)
-        return dict(job, wall_s=0.0, episodes=0)
-    if checkpointing and job.get("resume", True) and checkpoint.exists():
+        return dict(job, skipped="another call is running it")
+    if finished(job):  # by another call, while this one waited
+        return dict(job, skipped="finished by another call")
+    if checkpointing and checkpoint.exists():  # main() checked that it can be continued
         model, evals, episodes, elapsed = checkpoint.load(algo_class(algo), env, eval_partial, ep_partial)
         start -= elapsed  # wall_s continues from the checkpoint (the time between calls is not counted)
         print(f"[{algo} {env_id} s{seed}] resumed at step {model.num_timesteps}, {len(episodes)} episodes", flush=True)
-    elif checkpointing and checkpoint.exists():
-        raise RuntimeError(
-            f"{checkpoint.path} holds a checkpoint of this run and --no-resume was given: delete it first"
-        )
     else:
         model = algo_class(algo)(policy, env, seed=seed, verbose=0, device="cpu", **kwargs)
 
@@ -270,14 +272,55 @@ def train_one(job: dict) -> dict:
 
 
 class Checkpoint:
-    """A run's state at an episode boundary, so that a later call can continue it."""
+    """A run's state at a rollout boundary after an episode end, so that a later call can continue it.
 
-    def __init__(self, path: Path, budget: int):
-        self.path, self.budget = path, budget
+    Written as NAME.tmp, then swapped in for NAME (the previous one kept as NAME.old until the
+    swap is done): a call killed at any moment leaves at least one complete checkpoint, the one
+    whose state.json (written last) exists, and the next load promotes it back to NAME.
+    """
+
+    def __init__(self, path: Path, job: dict):
+        self.path, self.job = path, job
         self.step = -1  # env step of the last checkpoint written or read
 
+    def _variant(self, suffix: str) -> Path:
+        return self.path.with_name(self.path.name + suffix)
+
+    def current(self) -> Path | None:
+        """The newest complete checkpoint folder, if any."""
+        for folder in (self.path, self._variant(".tmp"), self._variant(".old")):
+            if (folder / "state.json").exists():
+                return folder
+        return None
+
     def exists(self) -> bool:
-        return (self.path / "state.json").exists()
+        return self.current() is not None
+
+    def run_settings(self) -> dict:
+        """What must not change between the calls that make one run."""
+        job = self.job
+        settings = repr(sorted(hyperparams(job["algo"], job["env"]).items()))
+        return dict(
+            budget=job["budget"], eval_freq=job["eval_freq"], eval_episodes=job["eval_episodes"], settings=settings
+        )
+
+    def problem(self) -> str | None:
+        """Why this call cannot continue the checkpoint (None: it can, or there is none)."""
+        import json
+
+        folder = self.current()
+        if folder is None:
+            return None
+        if not self.job.get("resume", True):
+            return f"{folder} holds a checkpoint of this run and --no-resume was given: delete it to start again"
+        state = json.loads((folder / "state.json").read_text())
+        for key, value in self.run_settings().items():
+            if key in state and state[key] != value:  # checkpoints of the first version lack some keys
+                return (
+                    f"{folder} is a checkpoint of a run with {key} = {state[key]!r}, this call has {value!r}: "
+                    "run with the checkpoint's settings, or delete it to start again"
+                )
+        return None
 
     def save(
         self, model, evals: list[dict], episodes: list[dict], elapsed: float, eval_csv: Path, ep_csv: Path
@@ -292,7 +335,7 @@ class Checkpoint:
         # the curves first: they must hold everything up to the checkpoint's step
         write_csv(eval_csv, EVAL_FIELDS, evals)
         write_csv(ep_csv, EPISODE_FIELDS, episodes)
-        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp, old = self._variant(".tmp"), self._variant(".old")
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir(parents=True)
         model.save(tmp / "model.zip")
@@ -300,10 +343,14 @@ class Checkpoint:
         rng = dict(torch=th.get_rng_state(), numpy=np.random.get_state(), python=random.getstate())
         with open(tmp / "rng.pkl", "wb") as f:
             pickle.dump(rng, f)
-        state = dict(budget=self.budget, env_step=model.num_timesteps, episodes=len(episodes), evals=len(evals))
-        state["elapsed_s"] = round(elapsed, 1)
-        (tmp / "state.json").write_text(json.dumps(state, indent=1) + "\n")
-        old = self.path.with_name(self.path.name + ".old")
+        state = dict(
+            self.run_settings(),
+            env_step=model.num_timesteps,
+            episodes=len(episodes),
+            evals=len(evals),
+            elapsed_s=round(elapsed, 1),
+        )
+        (tmp / "state.json").write_text(json.dumps(state, indent=1) + "\n")  # last: marks it complete
         shutil.rmtree(old, ignore_errors=True)
         if self.path.exists():
             os.replace(self.path, old)
@@ -312,19 +359,22 @@ class Checkpoint:
         self.step = model.num_timesteps
 
     def load(self, cls, env, eval_csv: Path, ep_csv: Path):
-        """(model, evals, episodes, elapsed wall seconds) as saved."""
+        """(model, evals, episodes, elapsed wall seconds) as saved; the env reseeded."""
         import json
         import pickle
         import random
+        import shutil
 
         import torch as th
 
+        problem = self.problem()
+        if problem:
+            raise RuntimeError(problem)
+        folder = self.current()
+        if folder != self.path:  # a call was killed while swapping: promote the complete one
+            shutil.rmtree(self.path, ignore_errors=True)
+            os.replace(folder, self.path)
         state = json.loads((self.path / "state.json").read_text())
-        if state["budget"] != self.budget:
-            raise RuntimeError(
-                f"{self.path} is a checkpoint of a run with a budget of {state['budget']:,} env steps, this call asks "
-                f"for {self.budget:,}: run with that budget, or delete the checkpoint to start again"
-            )
         if not (eval_csv.exists() and ep_csv.exists()):
             raise RuntimeError(f"{self.path} needs the run's partial curves {eval_csv.name} and {ep_csv.name}")
         evals = [r for r in read_csv(eval_csv) if int(r["env_step"]) <= state["env_step"]]
@@ -338,14 +388,19 @@ class Checkpoint:
         th.set_rng_state(rng["torch"])
         np.random.set_state(rng["numpy"])
         random.setstate(rng["python"])
+        # load() reseeded the env and the action space with the run's seed, which would replay
+        # the run's first initial states: a seed of their own for every resume
+        model.env.seed(self.job["seed"] + model.num_timesteps)
+        model.action_space.seed(self.job["seed"] + model.num_timesteps)
         self.step = state["env_step"]
         return model, evals, episodes, float(state["elapsed_s"])
 
     def delete(self) -> None:
         import shutil
 
-        shutil.rmtree(self.path, ignore_errors=True)
-        self.path.with_name(self.path.name + ".lock").unlink(missing_ok=True)
+        for folder in (self.path, self._variant(".tmp"), self._variant(".old")):
+            shutil.rmtree(folder, ignore_errors=True)
+        self._variant(".lock").unlink(missing_ok=True)
         try:
             self.path.parent.rmdir()  # the last one
         except OSError:
@@ -356,12 +411,16 @@ class Checkpoint:
         import fcntl
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._lock = open(self.path.with_name(self.path.name + ".lock"), "w")
+        self._lock = open(self._variant(".lock"), "w")
         try:
             fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             return False
         return True
+
+
+def checkpoint_of(job: dict) -> Checkpoint:
+    return Checkpoint(Path(job["out"]) / "checkpoints" / run_name(job["algo"], job["env"], job["seed"]), job)
 
 
 def finished(job: dict) -> bool:
@@ -791,6 +850,9 @@ def main(argv: list[str] | None = None) -> None:
         # env by env in --envs order (the first env's comparison is complete first if a call is stopped),
         # within an env the longest first (rough env steps/s on one core), so that short runs fill the gaps
         jobs.sort(key=lambda j: (args.envs.index(j["env"]), -j["budget"] / RATE.get((j["algo"], j["env"]), 1000.0)))
+        problems = [problem for job in jobs if (problem := checkpoint_of(job).problem())]
+        if problems:  # before any run starts: a run failing in the pool would stop the others
+            sys.exit("cannot continue these runs:\n" + "\n".join(f"- {problem}" for problem in problems))
         log = args.out / "sample_efficiency_invocations.csv"
         invocations = read_csv(log) if log.exists() else []
         row = dict(
@@ -804,12 +866,14 @@ def main(argv: list[str] | None = None) -> None:
         if jobs:
             with mp.get_context("spawn").Pool(args.jobs, maxtasksperchild=1) as pool:
                 for res in pool.imap_unordered(train_one, jobs):
-                    print(
-                        f"done {res['algo']} {res['env']} s{res['seed']}: {res['wall_s']:.0f} s, "
-                        f"{res['episodes']} episodes",
-                        flush=True,
-                    )
+                    run = f"{res['algo']} {res['env']} s{res['seed']}"
+                    if "skipped" in res:
+                        print(f"skip {run}: {res['skipped']}", flush=True)
+                    else:
+                        print(f"done {run}: {res['wall_s']:.0f} s, {res['episodes']} episodes", flush=True)
         row["wall_s"] = f"{time.time() - start:.0f}"
+        # re-read: calls running at the same time each added their own row since
+        invocations = [r for r in read_csv(log) if (r["started"], r["command"]) != (row["started"], row["command"])]
         write_csv(log, INVOCATION_FIELDS, invocations + [row])
     write_report(args)
 

@@ -183,6 +183,11 @@ def train_one(job: dict) -> dict:
     eval_partial, ep_partial = out / f"{name}__eval.partial.csv", out / f"{name}__episodes.partial.csv"
     start = time.time()
 
+    checkpoint = checkpoint_of(job)
+    if not checkpoint.lock():
+        return dict(job, skipped="another call is running it")
+    if finished(job):  # by another call, while this one waited
+        return dict(job, skipped="finished by another call")
     kwargs, n_envs, _ = model_kwargs(algo, env_id)
     policy = kwargs.pop("policy")
     env = make_vec_env(env_id, n_envs=n_envs, seed=seed)
@@ -190,12 +195,7 @@ def train_one(job: dict) -> dict:
     base = dict(algo=algo, env=env_id, seed=seed, budget=budget)
     evals: list[dict] = []
     episodes: list[dict] = []
-    checkpoint = checkpoint_of(job)
     checkpointing = n_envs == 1 and algo != "ppo"
-    if not checkpoint.lock():
-        return dict(job, skipped="another call is running it")
-    if finished(job):  # by another call, while this one waited
-        return dict(job, skipped="finished by another call")
     if checkpointing and checkpoint.exists():  # main() checked that it can be continued
         model, evals, episodes, elapsed = checkpoint.load(algo_class(algo), env, eval_partial, ep_partial)
         start -= elapsed  # wall_s continues from the checkpoint (the time between calls is not counted)

@@ -710,7 +710,10 @@ def targets(summaries: dict, summaries_runs: dict) -> list[str]:
             )
         else:
             mean, _, n = s["mark"]
-            lines.append(head + ("**met**" if mean >= 150 else "**not met**") + f": {mean:.1f} ({n} seed(s)).")
+            verdict = "**met**" if mean >= 150 else "**not met**"
+            if n < max(3, len(s["seeds"])):  # the target asks for 3 seeds, each past episode 300
+                verdict = f"{verdict} so far, provisional ({n} of {max(3, len(s['seeds']))} seeds reached episode 300)"
+            lines.append(head + f"{verdict}: {mean:.1f} ({n} seed(s)).")
     return lines
 
 

@@ -6,8 +6,8 @@
 // for a chunk of 256 samples, the forward pass computes each sample's hidden vector in
 // registers (one store, into an L2-sized chunk buffer), the output gradients follow, and the
 // backward pass runs hidden block by hidden block over the chunk, so that the gradient
-// accumulators of a block stay in registers. Adam (torch's formula, on torch's own state
-// tensors) is applied in place after each epoch.
+// accumulators of a block stay in registers. Adam (torch's formula) steps after each epoch, on
+// the network and its moments packed once per fit and written back to torch's tensors at its end.
 //
 //  - bdpi_fit_ensemble: N independent networks, each its MSE on its own batch. The members are
 //    independent, so a thread fits its share of members for all epochs without synchronising.
@@ -78,10 +78,6 @@ void adam_step(float* param, const float* grad, float* exp_avg, float* exp_avg_s
   }
 }
 
-void adam_step(const Shape& s, Layers param, Layers grad, Layers exp_avg, Layers exp_avg_sq, double step,
-               const Adam& o) {
-  for (int k = 0; k < 4; ++k) adam_step(param.p[k], grad.p[k], exp_avg.p[k], exp_avg_sq.p[k], s.size(k), step, o);
-}
 
 // A vector of floats (GCC/Clang vector extensions): 16 lanes with AVX-512 (1.6x faster than 8
 // on the machine of docs/benchmarks.md), else 8 (AVX, or pairs of SSE registers). Hidden layers
@@ -130,6 +126,20 @@ inline vf exp_v(vf y) {
   return e.two_n + e.two_n * e.q;
 }
 
+// max(lo, min(hi, x)), a NaN x staying NaN. The compilers do not turn the selects into x86's
+// minps/maxps (whose operand order keeps the NaN): one instruction each instead of two.
+inline vf clamp_v(vf x, float lo, float hi) {
+#if defined(__AVX512F__)
+  return (vf)_mm512_max_ps(_mm512_set1_ps(lo), _mm512_min_ps(_mm512_set1_ps(hi), (__m512)x));
+#elif defined(__AVX__)
+  static_assert(kLanes == 8, "8-lane vectors without AVX-512");
+  return (vf)_mm256_max_ps(_mm256_set1_ps(lo), _mm256_min_ps(_mm256_set1_ps(hi), (__m256)x));
+#else
+  x = x > hi ? hi : x;  // in this order NaN stays NaN
+  return x < lo ? lo : x;
+#endif
+}
+
 // tanh(x) = x P(x^2) / Q(x^2) on |x| <= 7.905, P of degree 6 and Q of degree 3: the coefficients
 // of the rational approximation Eigen and XLA use. Beyond, the clamped value: 1 - 4 ulps (float's
 // tanh reaches 1 at 9.01). Within 5 float ulps of tanh with FMA (the tuned x86 builds), 7 without
@@ -138,8 +148,7 @@ inline vf exp_v(vf y) {
 // 2^n q + (2^n - 1) was reassociated, giving tanh(1e-7) = 1.2e-7).
 inline vf tanh_v(vf x) {
   const float c = 7.90531110763549805f;
-  x = x > c ? c : x;  // in this order NaN stays NaN
-  x = x < -c ? -c : x;
+  x = clamp_v(x, -c, c);
   const vf x2 = x * x;
   vf p = x2 * -2.76076847742355e-16f + 2.00018790482477e-13f;
   p = p * x2 + -8.60467152213735e-11f;
@@ -166,8 +175,8 @@ struct Packed {
     for (int k = 0; k < kLanes; ++k) last_lanes[k] = (vectors - 1) * kLanes + k < hidden ? -1 : 0;
   }
 
-  // From nn.Linear layouts (the parameters, after each step). The padding units stay zero: the
-  // vectors start zeroed and nothing else writes a network's parameters.
+  // From nn.Linear layouts (parameters or Adam moments). The padding units stay zero: the vectors
+  // start zeroed, pack skips them and Adam leaves a zero with a zero gradient at zero.
   void pack(const Layers& p) {
     const int stride = vectors * kLanes;
     float* w1 = lanes(w1t);
@@ -180,7 +189,7 @@ struct Packed {
     }
     std::copy(p.p[3], p.p[3] + out, b2.begin());
   }
-  // To nn.Linear layouts (the gradients, before each step)
+  // To nn.Linear layouts (parameters, moments or gradients, at the end of a fit)
   void unpack(const Layers& g) const {
     const int stride = vectors * kLanes;
     const float* w1 = lanes(w1t);
@@ -206,6 +215,20 @@ struct Packed {
     for (int a = 0; a < out; ++a) b2[a] += other.b2[a];
   }
 };
+
+// Adam on networks in the packed layout (parameters, gradient and moments packed alike): the
+// same elementwise update, so a fit can stay packed from its first epoch to its last. Padding
+// units have zero gradients and zero moments, so they stay zero.
+void adam_step(Packed& param, const Packed& grad, Packed& exp_avg, Packed& exp_avg_sq, double step, const Adam& o) {
+  const auto each = [&](auto field, int64_t n) {
+    adam_step(Packed::lanes(param.*field), Packed::lanes(grad.*field), Packed::lanes(exp_avg.*field),
+              Packed::lanes(exp_avg_sq.*field), n, step, o);
+  };
+  each(&Packed::w1t, int64_t(param.w1t.size()) * kLanes);
+  each(&Packed::b1, int64_t(param.b1.size()) * kLanes);
+  each(&Packed::w2, int64_t(param.w2.size()) * kLanes);
+  adam_step(param.b2.data(), grad.b2.data(), exp_avg.b2.data(), exp_avg_sq.b2.data(), param.out, step, o);
+}
 
 constexpr int kChunk = 256;  // samples per forward/backward block: their hidden vectors stay in L2
 
@@ -258,9 +281,11 @@ inline void forward_samples(const Packed& net, Dims<kIn, kOut> dims, const float
     const vf* hb = h + size_t(s) * V;
     for (int a = 0; a < A; ++a) {
       const vf* __restrict w = net.w2.data() + size_t(a) * V;
-      vf acc{};
-      for (int v = 0; v < V; ++v) acc += w[v] * hb[v];
-      out[size_t(s) * A + a] = horizontal_sum(acc) + net.b2[a];
+      vf acc0{}, acc1{};  // two chains of multiply-adds: the latency of one set the pace
+      int v = 0;
+      for (; v + 2 <= V; v += 2) { acc0 += w[v] * hb[v]; acc1 += w[v + 1] * hb[v + 1]; }
+      if (v < V) acc0 += w[v] * hb[v];
+      out[size_t(s) * A + a] = horizontal_sum(acc0 + acc1) + net.b2[a];
     }
   }
 }
@@ -371,12 +396,15 @@ struct SquaredError {
   float scale;
   double operator()(int begin, int n, Scratch& k) const {
     const float* target = targets + int64_t(begin) * n_out;
-    double sum = 0.0;
-    for (int j = 0; j < n * n_out; ++j) {
+    double sums[8] = {};  // independent partial sums: one dependent chain of adds would set the pace
+    const int size = n * n_out;
+    for (int j = 0; j < size; ++j) {
       const float e = k.e[j] - target[j];
-      sum += double(e) * e;
+      sums[j % 8] += double(e) * e;
       k.e[j] = e * scale;
     }
+    double sum = 0.0;
+    for (double part : sums) sum += part;
     return sum;
   }
 };
@@ -541,20 +569,25 @@ double bdpi_fit_ensemble(int n_members, int n_in, int n_hidden, int n_out, int b
 
   run_threads(n_threads, [&](int t, int team, auto) {
     FlushDenormals flush;
-    Packed net(s);
+    Packed net(s), net_m(s), net_v(s);
     Scratch k(s);
     for (int member = t; member < n_members; member += team) {
-      const Layers p = param.offset(s, member), g = grad.offset(s, member);
+      const Layers p = param.offset(s, member), pm = m.offset(s, member), pv = v.offset(s, member);
       const float* xs = x + int64_t(member) * batch * n_in;
       const float* ts = target + int64_t(member) * batch * n_out;
+      net.pack(p);
+      net_m.pack(pm);
+      net_v.pack(pv);
       for (int epoch = 0; epoch < epochs; ++epoch) {
-        net.pack(p);
         k.grad.zero();
         const double loss = samples_pass(net, xs, batch, relu, k, SquaredError{ts, n_out, scale});
         losses[member] = loss / (double(n_out) * batch);
-        k.grad.unpack(g);
-        adam_step(s, p, g, m.offset(s, member), v.offset(s, member), step + epoch + 1, adam);
+        adam_step(net, k.grad, net_m, net_v, step + epoch + 1, adam);
       }
+      net.unpack(p);
+      net_m.unpack(pm);
+      net_v.unpack(pv);
+      k.grad.unpack(grad.offset(s, member));  // the last epoch's gradient, as torch leaves it
     }
   });
   double total = 0.0;
@@ -577,10 +610,12 @@ double bdpi_fit_softmax(int n_in, int n_hidden, int n_out, int batch, const floa
   const float scale = 2.0f / float(int64_t(n_out) * batch);
   n_threads = std::max(1, std::min(n_threads, batch / 64 + 1));
   std::vector<Scratch> scratch(n_threads, Scratch(s));
-  Packed net(s);
+  Packed net(s), net_m(s), net_v(s);
   std::vector<double> losses(n_threads, 0.0);
   double last_loss = 0.0;
   net.pack(param);
+  net_m.pack(m);
+  net_v.pack(v);
 
   run_threads(n_threads, [&](int t, int team, auto barrier) {
     FlushDenormals flush;
@@ -593,9 +628,7 @@ double bdpi_fit_softmax(int n_in, int n_hidden, int n_out, int batch, const floa
       barrier();
       if (t == 0) {  // sum the threads' gradients, then one Adam step
         for (int other = 1; other < team; ++other) k.grad.add(scratch[other].grad);
-        k.grad.unpack(grad);
-        adam_step(s, param, grad, m, v, step + epoch + 1, adam);
-        net.pack(param);
+        adam_step(net, k.grad, net_m, net_v, step + epoch + 1, adam);
         double total = 0.0;
         for (int other = 0; other < team; ++other) total += losses[other];
         last_loss = total / (double(n_out) * batch);
@@ -603,6 +636,10 @@ double bdpi_fit_softmax(int n_in, int n_hidden, int n_out, int batch, const floa
       barrier();
     }
   });
+  net.unpack(param);
+  net_m.unpack(m);
+  net_v.unpack(v);
+  scratch[0].grad.unpack(grad);  // the last epoch's gradient, as torch leaves it
   return last_loss;
 }
 

@@ -40,10 +40,20 @@ Layer = tuple[th.Tensor, th.Tensor]  # as in sb3_bdpi.bdpi.ensemble, which uses 
 
 SOURCE = Path(__file__).with_name("fused_fit.cpp")
 VERSION = 2  # bdpi_fused_fit_version() of the source this module calls
-# The translation unit is compiled with -ffast-math (reassociated, vectorised sums) but keeps
-# NaN and infinities (so NaN inputs give NaN outputs, as in torch), and is linked without it:
-# linking with it would set flush-to-zero for the whole process
-COMPILE_FLAGS = ["-O3", "-ffast-math", "-fno-finite-math-only", "-std=c++17", "-fPIC", "-pthread"]
+# The translation unit is compiled with -ffast-math but keeps NaN and infinities (so NaN inputs
+# give NaN outputs, as in torch) and the order of its sums: reassociated, the chains of
+# multiply-adds of the forward pass became trees of multiplies and adds (~5% slower; the source
+# splits the sums where that pays). It is linked without -ffast-math: linking with it would set
+# flush-to-zero for the whole process.
+COMPILE_FLAGS = [
+    "-O3",
+    "-ffast-math",
+    "-fno-finite-math-only",
+    "-fno-associative-math",
+    "-std=c++17",
+    "-fPIC",
+    "-pthread",
+]
 LINK_FLAGS = ["-shared", "-pthread"]
 # This CPU's vector units, AVX-512 where present (1.6x faster than 8-lane vectors here)
 TUNING_FLAGS = ["-march=native", "-mprefer-vector-width=512"]

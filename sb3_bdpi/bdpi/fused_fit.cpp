@@ -143,7 +143,7 @@ inline vf clamp_v(vf x, float lo, float hi) {
 // tanh(x) = x P(x^2) / Q(x^2) on |x| <= 7.905, P of degree 6 and Q of degree 3: the coefficients
 // of the rational approximation Eigen and XLA use. Beyond, the clamped value: 1 - 4 ulps (float's
 // tanh reaches 1 at 9.01). Within 5 float ulps of tanh with FMA (the tuned x86 builds), 7 without
-// (tests/test_native.py), in 14 arithmetic operations (16 AVX-512 instructions); the expm1 form
+// (tests/test_native.py), in 14 arithmetic operations (14 AVX-512 instructions); the expm1 form
 // used before took 23 and, compiled with -ffast-math, lost the small |x| (the sum
 // 2^n q + (2^n - 1) was reassociated, giving tanh(1e-7) = 1.2e-7).
 inline vf tanh_v(vf x) {

@@ -699,21 +699,46 @@ def targets(summaries: dict, summaries_runs: dict) -> list[str]:
     for algo in ("bdpi", "bdpi-light"):
         s = summaries.get((algo, "LunarLander-v3"))
         name = f"`{algo}`" + (" (shipped ECML settings)" if algo == "bdpi" else f" ({LIGHT})")
-        head = f"- LunarLander-v3, {name} mean training return ≥ +150 by 300 episodes: "
+        head = f"- LunarLander-v3, {name} mean training return ≥ +150 by 300 episodes"
         if s is None:
-            lines.append(head + "**not measured**.")
-        elif s["mark"] is None:
-            lines.append(
-                head + f"**not measured** (partial: {s['episodes']:.0f} episodes on average within "
-                f"{max(s['steps']):,} env steps, {len(s['seeds'])} seed(s); last eval "
-                f"{s['final'][0]:.1f})."
+            lines.append(head + ": **not measured**.")
+            continue
+        mark, n_seeds = EPISODE_MARK["LunarLander-v3"], len(s["seeds"])
+        wanted = max(3, n_seeds)  # the target asks for at least 3 seeds
+        # (a) at episode 300: the mean of episodes 291-300, over the seeds that got there
+        if s["mark"] is None:
+            reading = (
+                f"**not measured** (partial: {s['episodes']:.0f} episodes on average within "
+                f"{max(s['steps']):,} env steps, {n_seeds} seed(s); last eval {s['final'][0]:.1f})"
             )
         else:
             mean, _, n = s["mark"]
-            verdict = "**met**" if mean >= 150 else "**not met**"
-            if n < max(3, len(s["seeds"])):  # the target asks for 3 seeds, each past episode 300
-                verdict = f"{verdict} so far, provisional ({n} of {max(3, len(s['seeds']))} seeds reached episode 300)"
-            lines.append(head + f"{verdict}: {mean:.1f} ({n} seed(s)).")
+            reading = "**met**" if mean >= 150 else "**not met**"
+            if n < wanted:
+                reading += f" so far, provisional ({n} of {wanted} seeds reached episode {mark})"
+            reading += f": {mean:.1f} ({n} seed(s))"
+        lines.append(head + f", (a) at episode {mark} (episodes {mark - EPISODE_WINDOW + 1}–{mark}): {reading}.")
+        # (b) on the mean curve: the first episode <= 300 where the mean over seeds of the
+        # running mean of EPISODE_WINDOW training returns is >= +150
+        eps, mean, _ = episode_curve(summaries_runs[(algo, "LunarLander-v3")])
+        hit = np.nonzero((mean >= 150) & (eps >= EPISODE_WINDOW) & (eps <= mark))[0]
+        common = int(eps[-1]) if len(eps) else 0
+        if len(hit):
+            reading = f"**met**: first at episode {int(eps[hit[0]])}"
+        elif common >= mark:
+            reading = f"**not met**: the curve peaks at {mean[:mark].max():.1f} within {mark} episodes"
+        else:
+            peak = f", peak {mean.max():.1f}" if len(mean) else ""
+            if s["partial"]:
+                reading = f"**not measured** (not yet within the {common} episodes every seed reached{peak})"
+            else:  # the budgets ended first
+                reading = f"**not reached** within the budgets ({common} episodes every seed reached{peak})"
+        if n_seeds < wanted:
+            reading += f", provisional ({n_seeds} of {wanted} seeds)"
+        lines.append(
+            f"  (b) on the mean curve (running mean of {EPISODE_WINDOW} episodes, mean over seeds, "
+            f"the episodes every seed reached): {reading}."
+        )
     return lines
 
 

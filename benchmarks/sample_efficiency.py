@@ -457,6 +457,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="seeds 0..N-1, same syntax as --steps (e.g. '3 bdpi:LunarLander-v3=1')",
     )
     p.add_argument(
+        "--first-seed",
+        type=int,
+        default=0,
+        help="run only seeds FIRST-SEED..N-1 of --seeds (e.g. to give one seed's run the cores)",
+    )
+    p.add_argument(
         "--steps",
         nargs="*",
         help="budget in env steps: N, ALGO=N, ENV=N or ALGO:ENV=N (most specific wins; default: the yml's n_timesteps)",
@@ -483,7 +489,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=[],
         help="a line for the table file's notes (repeatable), after those in --out's sample_efficiency_notes.md",
     )
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.first_seed < 0:
+        p.error(f"--first-seed must be >= 0, got {args.first_seed}")
+    return args
 
 
 # --------------------------------------------------------------------------- report
@@ -859,7 +868,7 @@ def main(argv: list[str] | None = None) -> None:
                 _, _, default_steps = model_kwargs(algo, env_id)
                 budget = per_run_value(args.steps, algo, env_id, default_steps)
                 eval_freq = per_run_value(args.eval_freq, algo, env_id, 10_000)
-                for seed in range(per_run_value(args.seeds, algo, env_id, 3)):
+                for seed in range(args.first_seed, per_run_value(args.seeds, algo, env_id, 3)):
                     job = dict(
                         algo=algo,
                         env=env_id,

@@ -39,8 +39,10 @@ EpuckCamera-v0:
 
 # The seed paper's proximity settings with gamma 0.98 (tuned by hand, docs/benchmarks.md,
 # "Sample efficiency"): over 3 seeds x 10,000 steps, the evaluations from 5,000 steps on average
-# 444 with 0.98 and 404 with 0.99. Over 3 seeds x 20,000 steps every seed reaches >= 475 (at
-# 2,500, 11,000 and 3,500 steps: before any seed of the zoo's DQN), but not all stay there.
+# 444 with 0.98 and 404 with 0.99. Over 3 seeds x 50,000 steps every seed reaches >= 475 (at
+# 2,500, 11,000 and 3,500 steps: before any seed of the zoo's DQN), but not all stay there:
+# from ~25,000 steps on, two seeds drift down to 160-360 by 50,000 (the third stays at 400-500).
+# Keep the best model (the zoo's --eval-freq does) or stop at ~20,000 until this is tuned.
 CartPole-v1:
   <<: *seed-paper-proximity
   n_timesteps: !!float 5e4

@@ -67,6 +67,7 @@ LIGHT = dict(n_critics=8, n_critic_iterations=1, critic_epochs=5, actor_epochs=5
 SOLVED = {"CartPole-v1": 475.0}  # evaluation return that counts as solved
 EPISODE_MARK = {"LunarLander-v3": 300}  # training episode at which the mean return is read
 EPISODE_TARGET = {"LunarLander-v3": 150.0}
+EPISODE_AXIS = {"LunarLander-v3": 1000}  # episodes shown: PPO's 16 envs run 3,000+ short ones
 EPISODE_WINDOW = 10  # training returns are averaged over this many episodes
 # rough training env steps/s on one core, only to order the runs (longest first)
 RATE = {
@@ -579,6 +580,8 @@ def make_plot(runs: dict, envs: list[str], png: Path) -> None:
         if env_id in EPISODE_TARGET:
             ax_e.axhline(EPISODE_TARGET[env_id], color="k", ls=":", lw=1)
             ax_e.axvline(EPISODE_MARK[env_id], color="k", ls=":", lw=1)
+        if env_id in EPISODE_AXIS:  # around the mark, not the longest curve
+            ax_e.set_xlim(0, EPISODE_AXIS[env_id])
     fig.tight_layout()
     png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png, dpi=110)
@@ -776,7 +779,8 @@ def write_report(args: argparse.Namespace) -> None:
         f"{args.eval_episodes} episodes per point) against env steps. Bottom: training return (Monitor, mean of "
         f"the last {EPISODE_WINDOW} episodes) against training episodes, over the episodes every seed reached. "
         "Lines are the mean over seeds, bands ± one standard deviation over seeds. The env-step axis is linear up "
-        "to 1,000 and logarithmic above; LunarLander's return axis is cut at −600 (early crashes go lower).",
+        "to 1,000 and logarithmic above; LunarLander's return axis is cut at −600 (early crashes go lower) and "
+        f"its episode axis at {EPISODE_AXIS['LunarLander-v3']:,} (PPO's curve goes on beyond).",
         "",
         "### Targets",
         "",

@@ -715,7 +715,7 @@ def targets(summaries: dict, summaries_runs: dict) -> list[str]:
         if s is None:
             lines.append(head + ": **not measured**.")
             continue
-        mark, n_seeds = EPISODE_MARK["LunarLander-v3"], len(s["seeds"])
+        mark, goal, n_seeds = EPISODE_MARK["LunarLander-v3"], EPISODE_TARGET["LunarLander-v3"], len(s["seeds"])
         wanted = max(3, n_seeds)  # the target asks for at least 3 seeds
         # (a) at episode 300: the mean of episodes 291-300, over the seeds that got there
         if s["mark"] is None:
@@ -725,15 +725,15 @@ def targets(summaries: dict, summaries_runs: dict) -> list[str]:
             )
         else:
             mean, _, n = s["mark"]
-            reading = "**met**" if mean >= 150 else "**not met**"
+            reading = "**met**" if mean >= goal else "**not met**"
             if n < wanted:
                 reading += f" so far, provisional ({n} of {wanted} seeds reached episode {mark})"
             reading += f": {mean:.1f} ({n} seed(s))"
         lines.append(head + f", (a) at episode {mark} (episodes {mark - EPISODE_WINDOW + 1}–{mark}): {reading}.")
         # (b) on the mean curve: the first episode <= 300 where the mean over seeds of the
-        # running mean of EPISODE_WINDOW training returns is >= +150
+        # running mean of EPISODE_WINDOW training returns reaches the goal
         eps, mean, _ = episode_curve(summaries_runs[(algo, "LunarLander-v3")])
-        hit = np.nonzero((mean >= 150) & (eps >= EPISODE_WINDOW) & (eps <= mark))[0]
+        hit = np.nonzero((mean >= goal) & (eps >= EPISODE_WINDOW) & (eps <= mark))[0]
         common = int(eps[-1]) if len(eps) else 0
         if len(hit):
             reading = f"**met**: first at episode {int(eps[hit[0]])}"

@@ -37,7 +37,9 @@ Schedules (``lin_0.001``) go through rl-zoo3's ``ExperimentManager._preprocess_s
 (linear over the budget of the run), ``policy_kwargs`` strings are evaluated as the zoo does,
 ``n_envs`` is honoured (env steps are summed over the envs, as ``num_timesteps`` is).
 ``bdpi-light`` is the ``bdpi`` entry with 8 critics, N_t 1 and 5 critic and actor epochs
-(about 5x cheaper per env step), for budgets the shipped settings do not fit in.
+(about 5x cheaper per env step), for budgets the shipped settings do not fit in;
+``bdpi-linlr`` is the ``bdpi`` entry with ``learning_rate: lin_1e-4`` (the zoo's linear schedule,
+to 0 at the end of the run's budget). Add an entry to ``VARIANTS`` to compare other settings.
 """
 
 from __future__ import annotations
@@ -61,9 +63,14 @@ DEFAULT_OUT = ROOT / "benchmarks" / "results"
 DEFAULT_PNG = ROOT / "docs" / "_static" / "sample_efficiency.png"
 DEFAULT_MD = ROOT / "docs" / "_bench_sample_efficiency.md"
 
-ALGOS = ("bdpi", "bdpi-light", "dqn", "ppo")
+# the ``bdpi`` entry with some settings changed (the name is the algo in the CSVs and the plot)
+VARIANTS = {
+    "bdpi-light": dict(n_critics=8, n_critic_iterations=1, critic_epochs=5, actor_epochs=5),
+    "bdpi-linlr": dict(learning_rate="lin_1e-4"),
+}
+BDPI_ALGOS = ("bdpi", *VARIANTS)
+ALGOS = (*BDPI_ALGOS, "dqn", "ppo")
 ENVS = ("CartPole-v1", "LunarLander-v3")
-LIGHT = dict(n_critics=8, n_critic_iterations=1, critic_epochs=5, actor_epochs=5)
 SOLVED = {"CartPole-v1": 475.0}  # evaluation return that counts as solved
 EPISODE_MARK = {"LunarLander-v3": 300}  # training episode at which the mean return is read
 EPISODE_TARGET = {"LunarLander-v3": 150.0}
@@ -73,12 +80,19 @@ EPISODE_WINDOW = 10  # training returns are averaged over this many episodes
 RATE = {
     ("bdpi", "CartPole-v1"): 11.0,
     ("bdpi-light", "CartPole-v1"): 50.0,
+    ("bdpi-linlr", "CartPole-v1"): 11.0,
     ("bdpi", "LunarLander-v3"): 3.0,
     ("bdpi-light", "LunarLander-v3"): 25.0,
     ("dqn", "LunarLander-v3"): 500.0,
     ("ppo", "LunarLander-v3"): 1500.0,
 }
-COLORS = {"bdpi": "tab:red", "bdpi-light": "tab:orange", "dqn": "tab:blue", "ppo": "tab:green"}
+COLORS = {
+    "bdpi": "tab:red",
+    "bdpi-light": "tab:orange",
+    "bdpi-linlr": "tab:purple",
+    "dqn": "tab:blue",
+    "ppo": "tab:green",
+}
 EVAL_FIELDS = [
     "algo",
     "env",
@@ -100,7 +114,7 @@ def hyperparams(algo: str, env_id: str) -> dict:
     """The raw yml entry (rl-zoo3's for dqn/ppo, this project's for bdpi), unprocessed."""
     import yaml
 
-    if algo in ("bdpi", "bdpi-light"):
+    if algo in BDPI_ALGOS:
         path = ROOT / "hyperparams" / "bdpi.yml"
     else:
         import rl_zoo3
@@ -111,8 +125,7 @@ def hyperparams(algo: str, env_id: str) -> dict:
     if env_id not in entries:
         raise KeyError(f"{path} has no entry for {env_id}")
     params = dict(entries[env_id])
-    if algo == "bdpi-light":
-        params.update(LIGHT)
+    params.update(VARIANTS.get(algo, {}))
     return params
 
 
@@ -138,7 +151,7 @@ def model_kwargs(algo: str, env_id: str) -> tuple[dict, int, int]:
 
 
 def algo_class(algo: str):
-    if algo in ("bdpi", "bdpi-light"):
+    if algo in BDPI_ALGOS:
         from sb3_bdpi import BDPI
 
         return BDPI
@@ -668,9 +681,11 @@ def targets(summaries: dict, summaries_runs: dict) -> list[str]:
     lines = []
     # CartPole: solved in fewer env steps than the zoo's DQN, read two ways
     dqn = summaries.get(("dqn", "CartPole-v1"))
-    for algo in ("bdpi", "bdpi-light"):
+    for algo in BDPI_ALGOS:
         s = summaries.get((algo, "CartPole-v1"))
-        name = f"`{algo}`" + (" (shipped defaults)" if algo == "bdpi" else f" ({LIGHT})")
+        if s is None and algo in VARIANTS:
+            continue
+        name = f"`{algo}`" + (" (shipped defaults)" if algo == "bdpi" else f" ({VARIANTS[algo]})")
         head = f"- CartPole-v1, {name} solved (eval return ≥ 475) in fewer env steps than the zoo's DQN"
         if s is None or dqn is None:
             lines.append(head + ": **not measured**.")
@@ -708,9 +723,11 @@ def targets(summaries: dict, summaries_runs: dict) -> list[str]:
             verdict = f"**not met**: {algo} at {s['solved']:,} env steps, DQN at {dqn['solved']:,}"
         dqn_txt = f"{dqn['solved']:,}" if dqn["solved"] is not None else "never"
         lines.append(f"  (b) on the mean over seeds: {verdict} (DQN's mean curve first ≥ 475 at {dqn_txt}).")
-    for algo in ("bdpi", "bdpi-light"):
+    for algo in BDPI_ALGOS:
         s = summaries.get((algo, "LunarLander-v3"))
-        name = f"`{algo}`" + (" (shipped ECML settings)" if algo == "bdpi" else f" ({LIGHT})")
+        if s is None and algo in VARIANTS:
+            continue
+        name = f"`{algo}`" + (" (shipped ECML settings)" if algo == "bdpi" else f" ({VARIANTS[algo]})")
         head = f"- LunarLander-v3, {name} mean training return ≥ +150 by 300 episodes"
         if s is None:
             lines.append(head + ": **not measured**.")
@@ -819,7 +836,7 @@ def write_report(args: argparse.Namespace) -> None:
         "converted with rl-zoo3's `ExperimentManager._preprocess_schedules`; a `lin_` schedule runs linearly over "
         "the budget of the run (so over the capped budget where the budget is below the zoo's n_timesteps).",
         "- `bdpi`: this project's `hyperparams/bdpi.yml` as shipped.",
-        f"- `bdpi-light`: the `bdpi` entry with {LIGHT}.",
+        *(f"- `{name}`: the `bdpi` entry with {changes}." for name, changes in VARIANTS.items()),
         "",
     ]
     for env_id in envs:

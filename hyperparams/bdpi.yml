@@ -37,16 +37,19 @@ EpuckCamera-v0:
   critic_epochs: 1
   actor_epochs: 1
 
-# The seed paper's proximity settings with gamma 0.98 (tuned by hand, docs/benchmarks.md,
-# "Sample efficiency"): over 3 seeds x 10,000 steps, the evaluations from 5,000 steps on average
-# 444 with 0.98 and 404 with 0.99. Over 3 seeds x 50,000 steps every seed reaches >= 475 (at
-# 2,500, 11,000 and 3,500 steps: before any seed of the zoo's DQN), but not all stay there:
-# from ~25,000 steps on, two seeds drift down to 160-360 by 50,000 (the third stays at 400-500).
-# Keep the best model (the zoo's --eval-freq does) or stop at ~20,000 until this is tuned.
+# The seed paper's proximity settings with gamma 0.98 and a linear learning-rate schedule, both
+# tuned by hand (docs/benchmarks.md, "Sample efficiency"). gamma: over 3 seeds x 10,000 steps,
+# the evaluations from 5,000 steps on average 444 with 0.98 and 404 with 0.99. lin_1e-4 (the
+# zoo's idiom: 1e-4 decaying linearly to 0 over the run's n_timesteps, critics and actor): over
+# 3 seeds x 50,000 steps every seed reaches >= 475 at 3,500 steps, and the evaluations from
+# 25,000 steps on average 454 over seeds; with a constant 1e-4, two of the same seeds drifted
+# down to 159 and 289 by 50,000 (average 353 from 25,000 on). Keep the best model anyway (the
+# zoo's --eval-freq does): one seed still plateaus at ~400-450.
 CartPole-v1:
   <<: *seed-paper-proximity
   n_timesteps: !!float 5e4
   gamma: 0.98
+  learning_rate: lin_1e-4
 
 # ECML settings for LunarLander: 16 critics, N_t 4, 20 epochs, minibatch 256, learning rate
 # 1e-4, hidden layer of 256 units. n_timesteps is our choice (about 1,000 episodes in ECML).

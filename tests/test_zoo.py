@@ -245,7 +245,12 @@ def test_every_shipped_entry_builds_a_model(conf: str, env_id: str, tmp_path: Pa
     assert isinstance(model, BDPI)
     for key in ("n_critics", "critic_alpha", "actor_lambda", "critic_epochs", "actor_epochs", "batch_size"):
         assert getattr(model, key) == entry[key], key
-    assert model.lr_schedule(1.0) == entry["learning_rate"]
+    rate = entry["learning_rate"]
+    if isinstance(rate, str):  # the zoo's linear schedule, from rate at the start to 0 at the end
+        assert rate.startswith("lin_"), rate
+        rate = float(rate.removeprefix("lin_"))
+        assert model.lr_schedule(0.5) == pytest.approx(rate / 2)
+    assert model.lr_schedule(1.0) == pytest.approx(rate)
     if "advisor" in entry:
         assert model.acting_advice == entry["acting_advice"]
         assert model.learning_advice == entry["learning_advice"]

@@ -26,7 +26,10 @@ budget, evaluation settings and hyperparameters resumes from it (checked before 
 ``--no-resume`` refuses to, and the run starts again from step 0 only once the checkpoint is
 deleted by hand). A resume starts a fresh episode, reseeds the training env and action space
 with seed + env step, and re-creates the evaluation env, so a resumed run is not bit-identical
-to an uninterrupted one. The checkpoint is deleted when the run finishes; while the run is
+to an uninterrupted one. ``--extend`` continues a checkpoint up to a larger budget than it was
+made with (BDPI runs without a schedule only, since a schedule runs over the budget: the rows so far
+are relabelled with the new budget), e.g. to reach an episode count the first budget falls short of;
+a finished run cannot be extended. The checkpoint is deleted when the run finishes; while the run is
 unfinished it is meant to be committed with the partial CSVs, so that a later sitting can go on.
 The plot goes to ``docs/_static/sample_efficiency.png`` and the table to
 ``docs/_bench_sample_efficiency.md``.
@@ -338,11 +341,26 @@ class Checkpoint:
             return f"{folder} holds a checkpoint of this run and --no-resume was given: delete it to start again"
         state = json.loads((folder / "state.json").read_text())
         for key, value in self.run_settings().items():
-            if key in state and state[key] != value:  # checkpoints of the first version lack some keys
-                return (
-                    f"{folder} is a checkpoint of a run with {key} = {state[key]!r}, this call has {value!r}: "
-                    "run with the checkpoint's settings, or delete it to start again"
-                )
+            if key not in state or state[key] == value:  # checkpoints of the first version lack some keys
+                continue
+            hint = ""
+            if key == "budget" and state[key] < value:
+                why_not = self.why_not_extendable(state["settings"])
+                if why_not is None and self.job.get("extend"):
+                    continue
+                hint = f" (--extend cannot continue it: {why_not})" if why_not else " (--extend would continue it)"
+            return (
+                f"{folder} is a checkpoint of a run with {key} = {state[key]!r}, this call has {value!r}{hint}: "
+                "run with the checkpoint's settings, or delete it to start again"
+            )
+        return None
+
+    def why_not_extendable(self, settings: str) -> str | None:
+        """Why a larger budget would change the run so far (None: it would not)."""
+        if self.job["algo"] not in BDPI_ALGOS:
+            return f"{self.job['algo']}'s exploration or clipping schedules run over the budget"
+        if "lin_" in settings:
+            return "its settings have a schedule, which runs over the budget"
         return None
 
     def save(
@@ -404,6 +422,8 @@ class Checkpoint:
         episodes = [r for r in read_csv(ep_csv) if int(r["env_step"]) <= state["env_step"]]
         if (len(evals), len(episodes)) != (state["evals"], state["episodes"]):
             raise RuntimeError(f"{self.path}: the partial curves do not match the checkpoint (state.json)")
+        for row in evals + episodes:  # --extend: the whole run is labelled with its new budget
+            row["budget"] = self.job["budget"]
         model = cls.load(self.path / "model.zip", env=env, device="cpu")
         model.load_replay_buffer(self.path / "replay_buffer.pkl")
         with open(self.path / "rng.pkl", "rb") as f:
@@ -446,12 +466,15 @@ def checkpoint_of(job: dict) -> Checkpoint:
     return Checkpoint(Path(job["out"]) / "checkpoints" / run_name(job["algo"], job["env"], job["seed"]), job)
 
 
-def finished(job: dict) -> bool:
+def finished_budget(job: dict) -> int | None:
+    """The budget of the run's finished curves, None if it has none."""
     path = Path(job["out"]) / f"{run_name(job['algo'], job['env'], job['seed'])}__eval.csv"
-    if not path.exists():
-        return False
-    rows = read_csv(path)
-    return bool(rows) and int(rows[0]["budget"]) == job["budget"]
+    rows = read_csv(path) if path.exists() else []
+    return int(rows[0]["budget"]) if rows else None
+
+
+def finished(job: dict) -> bool:
+    return finished_budget(job) == job["budget"]
 
 
 # --------------------------------------------------------------------------- flags
@@ -501,6 +524,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--threads", type=int, default=1, help="torch threads per run")
     p.add_argument(
         "--no-resume", dest="resume", action="store_false", help="refuse to continue runs from their checkpoints"
+    )
+    p.add_argument(
+        "--extend",
+        action="store_true",
+        help="continue checkpoints made with a smaller budget up to this call's (BDPI runs without schedules only)",
     )
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="folder for the CSVs")
     p.add_argument("--png", type=Path, default=DEFAULT_PNG)
@@ -909,9 +937,16 @@ def main(argv: list[str] | None = None) -> None:
                         out=str(args.out),
                         threads=args.threads,
                         resume=args.resume,
+                        extend=args.extend,
                     )
-                    if finished(job):
+                    done = finished_budget(job)
+                    if done == budget:
                         print(f"skip {algo} {env_id} s{seed}: finished with budget {budget}")
+                    elif args.extend and done is not None and done < budget:
+                        print(
+                            f"skip {algo} {env_id} s{seed}: finished with budget {done:,}, which cannot be "
+                            "extended (a finished run's checkpoint is gone); delete its CSVs to run it again"
+                        )
                     else:
                         jobs.append(job)
         # env by env in --envs order (the first env's comparison is complete first if a call is stopped),

@@ -39,12 +39,12 @@ Hyperparameters: ``dqn`` and ``ppo`` read rl-zoo3's own ``hyperparams/{dqn,ppo}.
 Schedules (``lin_0.001``) go through rl-zoo3's ``ExperimentManager._preprocess_schedules``
 (linear over the budget of the run), ``policy_kwargs`` strings are evaluated as the zoo does,
 ``n_envs`` is honoured (env steps are summed over the envs, as ``num_timesteps`` is).
-``bdpi-light`` is the ``bdpi`` entry with 8 critics, N_t 1, 5 critic and actor epochs, gamma 0.99 and
-a constant learning rate of 1e-4 (about 5x cheaper per env step), for budgets the shipped settings
-do not fit in;
-``bdpi-linlr`` is the ``bdpi`` entry with ``learning_rate: lin_1e-4`` (the zoo's linear schedule,
-to 0 at the end of the run's budget; CartPole-v1's shipped entry has it), ``bdpi-constlr`` the
-entry with a constant 1e-4. Add an entry to ``VARIANTS`` to compare other settings.
+``bdpi-joint`` is the ``bdpi`` entry with ``actor_update="joint"`` (BDPI's actor update before the
+paper's sequential one became the default); ``bdpi-light`` is the ``bdpi`` entry with 8 critics,
+N_t 1, 5 critic and actor epochs, gamma 0.99, a constant learning rate of 1e-4 and the joint
+actor update (about 5x cheaper per env step), for budgets the shipped settings do not fit in;
+``bdpi-constlr`` the entry with a constant learning rate of 1e-4 and the joint actor update.
+Add an entry to ``VARIANTS`` to compare other settings.
 """
 
 from __future__ import annotations
@@ -70,13 +70,21 @@ DEFAULT_MD = ROOT / "docs" / "_bench_sample_efficiency.md"
 
 # the ``bdpi`` entry with some settings changed (the name is the algo in the CSVs and the plot)
 VARIANTS = {
+    # BDPI's actor update of the releases before actor_update existed (the default is now the
+    # paper's sequential one): the other variants were measured with it too, and keep it
+    "bdpi-joint": dict(actor_update="joint"),
     # about 5x cheaper per env step; it keeps the settings it was measured with before CartPole-v1's
     # entry got gamma 0.98 and lin_1e-4 (LunarLander-v3's entry has them already)
     "bdpi-light": dict(
-        n_critics=8, n_critic_iterations=1, critic_epochs=5, actor_epochs=5, learning_rate=1e-4, gamma=0.99
+        n_critics=8,
+        n_critic_iterations=1,
+        critic_epochs=5,
+        actor_epochs=5,
+        learning_rate=1e-4,
+        gamma=0.99,
+        actor_update="joint",
     ),
-    "bdpi-linlr": dict(learning_rate="lin_1e-4"),  # shipped for CartPole-v1 since the 7th session
-    "bdpi-constlr": dict(learning_rate=1e-4),  # CartPole-v1's entry before that
+    "bdpi-constlr": dict(learning_rate=1e-4, actor_update="joint"),  # CartPole-v1's entry before lin_1e-4
 }
 BDPI_ALGOS = ("bdpi", *VARIANTS)
 ALGOS = (*BDPI_ALGOS, "dqn", "ppo")
@@ -90,8 +98,9 @@ EPISODE_WINDOW = 10  # training returns are averaged over this many episodes
 RATE = {
     ("bdpi", "CartPole-v1"): 11.0,
     ("bdpi-light", "CartPole-v1"): 50.0,
-    ("bdpi-linlr", "CartPole-v1"): 11.0,
+    ("bdpi-joint", "CartPole-v1"): 11.0,
     ("bdpi-constlr", "CartPole-v1"): 11.0,
+    ("bdpi-joint", "LunarLander-v3"): 3.0,
     ("bdpi", "LunarLander-v3"): 3.0,
     ("bdpi-light", "LunarLander-v3"): 25.0,
     ("dqn", "LunarLander-v3"): 500.0,
@@ -100,7 +109,7 @@ RATE = {
 COLORS = {
     "bdpi": "tab:red",
     "bdpi-light": "tab:orange",
-    "bdpi-linlr": "tab:purple",
+    "bdpi-joint": "tab:purple",
     "bdpi-constlr": "tab:brown",
     "dqn": "tab:blue",
     "ppo": "tab:green",

@@ -25,6 +25,7 @@ def test_non_discrete_actions_are_rejected(env):
         (dict(critic_alpha=1.5), r"critic_alpha must be in \(0, 1\]"),
         (dict(actor_lambda=-0.1), r"actor_lambda must be in \(0, 1\]"),
         (dict(gamma=1.2), r"gamma must be in \[0, 1\]"),
+        (dict(actor_update="parallel"), r"actor_update must be one of \('sequential', 'joint'\)"),
         (dict(n_critics=4, policy_kwargs=dict(n_critics=8)), r"BDPI\(n_critics=...\)"),
         (dict(policy_kwargs=dict(net_arch=dict(pi=[8], vf=[8]))), "net_arch keys must be 'pi' and 'qf'"),
     ],
@@ -32,6 +33,20 @@ def test_non_discrete_actions_are_rejected(env):
 def test_bad_hyperparameters(kwargs, message):
     with pytest.raises(ValueError, match=message):
         BDPI("MlpPolicy", IdentityEnv(2), **kwargs)
+
+
+def test_hyperparameters_changed_after_construction_are_checked_before_learning():
+    model = BDPI("MlpPolicy", IdentityEnv(2), n_critics=2, batch_size=8, learning_starts=8)
+    model.critic_epochs = 0
+    with pytest.raises(ValueError, match="critic_epochs must be an integer >= 1"):
+        model.learn(20)
+
+
+def test_discrete_actions_must_start_at_zero():
+    env = IdentityEnv(2)
+    env.action_space = gym.spaces.Discrete(2, start=5)
+    with pytest.raises(ValueError, match="numbered from 0"):
+        BDPI("MlpPolicy", env)
 
 
 def test_unknown_policy_name():

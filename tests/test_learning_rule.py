@@ -8,6 +8,7 @@ import torch as th
 from stable_baselines3.common.envs import IdentityEnv
 
 from sb3_bdpi import BDPI
+from sb3_bdpi.bdpi import native
 from sb3_bdpi.bdpi.targets import actor_target, critic_target, greedy, policy_shaping
 from tests.conftest import TINY
 
@@ -192,8 +193,9 @@ def test_critic_fit_moves_q_a_towards_target():
     assert error_after < 0.05 * error_before
 
 
-def test_actor_fit_reaches_cpi_target():
-    model = _model(actor_epochs=300, actor_learning_rate=1e-2)
+@pytest.mark.parametrize("actor_update", ["sequential", "joint"])
+def test_actor_fit_reaches_cpi_target(actor_update):
+    model = _model(actor_epochs=300, actor_learning_rate=1e-2, actor_update=actor_update)
     obs = th.tensor([0, 1]).repeat(model.n_critics * 4)  # both states, in every critic's batch
     q = th.tensor([[0.0, 1.0], [1.0, 0.0]]).repeat(model.n_critics * 4, 1).view(model.n_critics, 8, 2)
     with th.no_grad():
@@ -201,7 +203,35 @@ def test_actor_fit_reaches_cpi_target():
     model._train_actor(model.policy.preprocess(obs), q, th.full_like(q, 0.5))
     with th.no_grad():
         new_pi = model.policy.action_probabilities(obs).view(q.shape)
-    th.testing.assert_close(new_pi, actor_target(pi, q, model.actor_lambda), atol=2e-3, rtol=0)
+    greedy = th.tensor([[0.0, 1.0], [1.0, 0.0]]).repeat(model.n_critics * 4, 1).view(q.shape)
+    lam = model.actor_lambda
+    if actor_update == "joint":  # one CPI step: (1 - lambda) pi + lambda greedy
+        expected = (1 - lam) * pi + lam * greedy
+    else:  # N_c CPI steps in a row, every critic with the same greedy policy
+        expected = greedy + (1 - lam) ** model.n_critics * (pi - greedy)
+    th.testing.assert_close(new_pi, expected, atol=2e-3, rtol=0)
+
+
+def test_sequential_actor_update_uses_the_actor_after_each_fit():
+    """Critic i's target is computed from the actor as critic i-1's fit left it."""
+    model = _model(actor_update="sequential")
+    obs = th.tensor([0, 1]).repeat(model.n_critics * 4)
+    q = th.rand(model.n_critics, 8, 2, generator=th.Generator().manual_seed(0))
+    seen, fit = [], native.fit_softmax
+
+    def recording_fit(params, activation, features, target, optimizer, epochs):
+        with th.no_grad():  # the actor's output on this critic's batch, before its fit
+            seen.append((model.policy.actor(features).clone(), target.clone()))
+        return fit(params, activation, features, target, optimizer, epochs)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(native, "fit_softmax", recording_fit)
+        model._train_actor(model.policy.preprocess(obs), q, th.full_like(q, 0.5))
+    assert len(seen) == model.n_critics
+    for i, (pi_before, target) in enumerate(seen):
+        expected = actor_target(pi_before.view(1, 8, 2), q[i : i + 1], model.actor_lambda)
+        th.testing.assert_close(target, expected.view(-1, 2))
+    assert not th.allclose(seen[0][0], seen[-1][0])  # the actor moved between the critics
 
 
 def test_time_limit_truncation_bootstraps_termination_does_not():

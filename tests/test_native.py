@@ -266,10 +266,13 @@ def test_build_is_cached(monkeypatch, tmp_path):
     assert native._build(compiler, *flags) == first and os.stat(first).st_mtime_ns == mtime
 
 
-def test_bdpi_trains_the_same_with_and_without_native(monkeypatch):
+@pytest.mark.parametrize("actor_update", ["sequential", "joint"])
+def test_bdpi_trains_the_same_with_and_without_native(monkeypatch, actor_update):
     """One BDPI training step from the same state, fused or not, ends in the same networks."""
     kwargs = dict(n_critics=3, batch_size=16, buffer_size=500, learning_starts=64, critic_epochs=5, actor_epochs=5)
-    model = BDPI("MlpPolicy", "CartPole-v1", seed=0, policy_kwargs=dict(net_arch=[16]), **kwargs)
+    model = BDPI(
+        "MlpPolicy", "CartPole-v1", seed=0, policy_kwargs=dict(net_arch=[16]), actor_update=actor_update, **kwargs
+    )
     model.learn(80)  # fills the buffer and creates the optimizers' states
     fused_fits = []
     fit = native._fit
@@ -284,7 +287,8 @@ def test_bdpi_trains_the_same_with_and_without_native(monkeypatch):
             warnings.simplefilter("error")  # no fallback warning either
             twin_model.train(gradient_steps=1, batch_size=16)
         states[flag] = twin_model.policy.state_dict()
-    assert len(fused_fits) == 4 and all(loss is not None for loss in fused_fits[:2])  # critics, actor
-    assert fused_fits[2:] == [None, None]  # disabled: the PyTorch fits
+    n_fits = 1 + (model.n_critics if actor_update == "sequential" else 1)  # the critics', the actor's
+    assert len(fused_fits) == 2 * n_fits and all(loss is not None for loss in fused_fits[:n_fits])
+    assert fused_fits[n_fits:] == [None] * n_fits  # disabled: the PyTorch fits
     for name, value in states["1"].items():
         th.testing.assert_close(value, states["0"][name], **TOLERANCE, msg=name)

@@ -81,3 +81,23 @@ def test_load_with_changed_hyperparameter(tmp_path):
     model.save(tmp_path / "model")
     loaded = BDPI.load(tmp_path / "model", env=IdentityEnv(3), custom_objects={"critic_epochs": 5})
     assert loaded.critic_epochs == 5
+
+
+def test_actor_update_is_saved_and_older_models_keep_the_joint_update(tmp_path):
+    import json
+    import zipfile
+
+    model = BDPI("MlpPolicy", IdentityEnv(3), seed=0, **TINY).learn(30)
+    assert model.actor_update == "sequential"  # the paper's rule, by default
+    model.save(tmp_path / "model")
+    assert BDPI.load(tmp_path / "model").actor_update == "sequential"
+    # a model saved before actor_update existed was trained with the joint update
+    with zipfile.ZipFile(tmp_path / "model.zip") as source, zipfile.ZipFile(tmp_path / "old.zip", "w") as old:
+        for item in source.infolist():
+            content = source.read(item.filename)
+            if item.filename == "data":
+                data = json.loads(content)
+                del data["actor_update"]
+                content = json.dumps(data).encode()
+            old.writestr(item, content)
+    assert BDPI.load(tmp_path / "old.zip").actor_update == "joint"

@@ -30,6 +30,15 @@ def test_stored_advice_matches_its_state_with_two_envs_of_different_lengths(wrap
     assert {0, 1000} <= set(obs[:, :, 0].ravel().astype(int).tolist())
 
 
+def test_stored_advice_matches_its_state_after_set_env():
+    model = BDPI("MlpPolicy", CountingEnv(0, episode_length=50), advisor=id_advisor, seed=0, **TINY).learn(20)
+    model.set_env(CountingEnv(7, episode_length=50))  # its states are 7000, 7001, ...
+    model.learn(20, reset_num_timesteps=False)
+    obs, advice = _stored(model.replay_buffer)
+    assert obs[20, 0, 0] == 7000  # the new env's first state, stored with its own advice
+    np.testing.assert_allclose(advice, expected_advice(obs[..., 0]), rtol=1e-6)
+
+
 def test_stored_advice_matches_its_state_with_images():
     env = DummyVecEnv([lambda: CountingEnv(0, 4, image=True), lambda: CountingEnv(1, 7, image=True)])
     kwargs = {**TINY, "policy_kwargs": dict(net_arch=[8], features_extractor_kwargs=dict(features_dim=16))}
@@ -271,6 +280,11 @@ def test_advisor_for_another_number_of_actions(tmp_path):
 def test_bad_advisor_specs(advisor, error, message):
     with pytest.raises(error, match=message):
         BDPI("MlpPolicy", HiddenGoalEnv(), advisor=advisor, **TINY)
+
+
+def test_learning_advice_without_an_advisor_is_flagged():
+    with pytest.warns(UserWarning, match="no effect without an advisor"):
+        BDPI("MlpPolicy", HiddenGoalEnv(), learning_advice=0.1)
 
 
 def test_learning_advice_range():

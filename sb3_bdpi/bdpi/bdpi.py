@@ -13,7 +13,12 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.common.utils import get_schedule_fn, update_learning_rate
+from stable_baselines3.common.utils import update_learning_rate
+
+try:  # stable-baselines3 >= 2.6; get_schedule_fn is deprecated there
+    from stable_baselines3.common.utils import FloatSchedule as as_schedule
+except ImportError:  # pragma: no cover
+    from stable_baselines3.common.utils import get_schedule_fn as as_schedule
 
 from sb3_bdpi.bdpi import native
 from sb3_bdpi.bdpi.optim import step_function
@@ -26,6 +31,7 @@ from sb3_bdpi.common.imports import import_object
 from sb3_bdpi.common.memory import keep_freed_memory
 
 SelfBDPI = TypeVar("SelfBDPI", bound="BDPI")
+ACTOR_UPDATES = ("sequential", "joint")
 
 
 class BDPI(OffPolicyAlgorithm):
@@ -63,7 +69,15 @@ class BDPI(OffPolicyAlgorithm):
     :param actor_lambda: lambda of the actor's Conservative Policy Iteration step (Eq. 4), how far the
         actor moves towards each critic's greedy policy. Not an optimizer learning rate.
     :param critic_epochs: Gradient steps fitting each Q^A to its target, per iteration
-    :param actor_epochs: Gradient steps fitting the actor to its target, per training epoch
+    :param actor_epochs: Gradient steps fitting the actor to its target, per CPI step (see ``actor_update``)
+    :param actor_update: How the actor follows the N_c critics. ``"sequential"`` (the paper's rule): the
+        CPI step (Eq. 4) is applied N_c times, critic after critic, each on that critic's minibatch
+        with the target computed from the actor as the previous fit left it, each fitted for
+        ``actor_epochs`` steps. ``"joint"``: the N_c targets are computed from the same actor and
+        fitted together, once, for ``actor_epochs`` steps (a cheaper approximation: N_c times fewer
+        optimizer steps on the actor, and each state moves by at most one CPI step per epoch).
+        ``None`` (the default) is ``"sequential"``, except for models saved before this argument
+        existed, which were trained with the joint update and keep it when loaded.
     :param advisor: Source policy for transfer by policy shaping (Plisnier et al., 2019): a callable
         mapping a batch of privileged observations (n, ...) to action probabilities (n, n_actions),
         an SB3 model or policy, a path to a saved ``.zip``, a ``"module:attr"`` string or a dict spec
@@ -115,6 +129,7 @@ class BDPI(OffPolicyAlgorithm):
         actor_lambda: float = 0.05,
         critic_epochs: int = 20,
         actor_epochs: int = 20,
+        actor_update: str | None = None,
         advisor: Any = None,
         advisor_obs_key: str = "proximity",
         acting_advice: bool = True,
@@ -130,6 +145,10 @@ class BDPI(OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
+        if actor_update is None:
+            # load() builds the model without setup, then restores what was saved: a model saved
+            # before actor_update existed was trained with the joint update, and goes on with it
+            actor_update = "sequential" if _init_setup_model else "joint"
         _check_arguments(
             buffer_size=buffer_size,
             batch_size=batch_size,
@@ -140,6 +159,7 @@ class BDPI(OffPolicyAlgorithm):
             actor_lambda=actor_lambda,
             critic_epochs=critic_epochs,
             actor_epochs=actor_epochs,
+            actor_update=actor_update,
             learning_advice=learning_advice,
             policy_kwargs=policy_kwargs,
         )
@@ -174,6 +194,11 @@ class BDPI(OffPolicyAlgorithm):
                 "Box, MultiDiscrete and MultiBinary actions are not supported: BDPI's actor is a "
                 "categorical distribution and its critics take an argmax over actions."
             )
+        if getattr(self, "action_space", None) is not None and int(self.action_space.start) != 0:
+            raise ValueError(
+                f"BDPI needs Discrete actions numbered from 0, got {self.action_space}: the actor's "
+                "outputs are actions 0..n-1. Shift the env's actions with a gymnasium ActionWrapper."
+            )
         self.actor_learning_rate = actor_learning_rate
         self.n_critics = n_critics
         self.n_critic_iterations = n_critic_iterations
@@ -181,6 +206,7 @@ class BDPI(OffPolicyAlgorithm):
         self.actor_lambda = actor_lambda
         self.critic_epochs = critic_epochs
         self.actor_epochs = actor_epochs
+        self.actor_update = actor_update
         self.advisor = advisor
         self.advisor_obs_key = advisor_obs_key
         self.acting_advice = acting_advice
@@ -191,6 +217,12 @@ class BDPI(OffPolicyAlgorithm):
         # instead, so that a deployed policy loads without its lab-only advisor.
         self._strict_advisor = _init_setup_model
 
+        if advisor is None and learning_advice > 0 and _init_setup_model:
+            warnings.warn(
+                f"learning_advice={learning_advice} has no effect without an advisor (the advice is uniform, "
+                "which leaves the actor's target unchanged): pass advisor=... or set learning_advice=0",
+                stacklevel=2,
+            )
         if _init_setup_model:
             self._setup_model()
 
@@ -212,7 +244,7 @@ class BDPI(OffPolicyAlgorithm):
             )
         super()._setup_model()
         lr = self.learning_rate if self.actor_learning_rate is None else self.actor_learning_rate
-        self.actor_lr_schedule = get_schedule_fn(lr)
+        self.actor_lr_schedule = as_schedule(lr)
         try:
             self._attach_advisor(self.advisor)
         except (ImportError, OSError, ValueError, TypeError) as error:
@@ -274,6 +306,22 @@ class BDPI(OffPolicyAlgorithm):
             advice = th.as_tensor(self.advice(infos), device=probs.device)
             return policy_shaping(probs, advice).cpu().numpy()
 
+    def _check_hyperparameters(self) -> None:
+        _check_arguments(
+            buffer_size=self.buffer_size,
+            batch_size=self.batch_size,
+            gamma=self.gamma,
+            n_critics=self.n_critics,
+            n_critic_iterations=self.n_critic_iterations,
+            critic_alpha=self.critic_alpha,
+            actor_lambda=self.actor_lambda,
+            critic_epochs=self.critic_epochs,
+            actor_epochs=self.actor_epochs,
+            actor_update=self.actor_update,
+            learning_advice=self.learning_advice,
+            policy_kwargs=self.policy_kwargs,
+        )
+
     def _check_advisor_present(self) -> None:
         if self.unsaved_advisor is not None and self._advise is None:
             raise ValueError(
@@ -291,10 +339,12 @@ class BDPI(OffPolicyAlgorithm):
         progress_bar: bool = False,
     ) -> Any:
         self._check_advisor_present()
+        self._check_hyperparameters()  # again: they may have been changed since, or on load
         if self._last_advice is None:
             self._last_obs = None  # reset the env: the advice needs the infos of the first states
+        env_reset = reset_num_timesteps or self._last_obs is None  # what super() resets the env on
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
-        if self._last_advice is None or reset_num_timesteps:
+        if env_reset:  # new first states (a new env after set_env, too): their advice
             self._last_advice = self.advice(self.env.unwrapped.reset_infos)  # type: ignore[union-attr]
         return result
 
@@ -430,38 +480,47 @@ class BDPI(OffPolicyAlgorithm):
         """CPI towards every critic's greedy policy, each on its own batch (Eq. 4; Eq. 5 with
         learning-time advice, ``advice`` being pi_src of the replayed states).
 
-        The targets of all critics are computed from the same actor and fitted together,
-        in one regression over the N_c minibatches (the batches are independent draws, so a
-        state rarely appears in two of them).
+        ``actor_update="sequential"``: for i = 1..N_c, the target on b_i is computed from the actor
+        as fitted towards critics 1..i-1, then fitted for ``actor_epochs`` steps. ``"joint"``: the
+        N_c targets come from the same actor and are fitted together, in one regression.
         """
-        shape, policy, actor = q_a.shape, self.policy, self.policy.actor  # (N_c, B, |A|)
+        n_critics, batch, n_actions = q_a.shape
+        policy, actor = self.policy, self.policy.actor
         trainable = policy.actor_features_trainable  # False for a parameter-free extractor
         with th.no_grad():
             features = actor.features_extractor(obs)
-            pi = actor(features).view(shape)
-            target = actor_target(pi, q_a, self.actor_lambda, advice, self.learning_advice)
-            target_t = target.view(-1, shape[-1]).t().contiguous()  # (|A|, N_c B), feature-major
+            pi = actor(features).view(q_a.shape)
             agreement = (pi.argmax(dim=-1) == advice.argmax(dim=-1)).float().mean().item()
-        fused_loss = (
-            None
-            if trainable
-            else native.fit_softmax(
-                actor.params,
-                actor.activation,
-                features,
-                target.view(-1, shape[-1]),
-                policy.actor_optimizer,
-                self.actor_epochs,
+        groups = [(0, n_critics)] if self.actor_update == "joint" else [(i, i + 1) for i in range(n_critics)]
+        losses = []
+        for first, last in groups:  # critic after critic (sequential), or all at once (joint)
+            rows = slice(first * batch, last * batch)
+            group_obs, group_features = _rows(obs, rows), features[rows]
+            with th.no_grad():
+                if first > 0:  # the actor as the previous critics' fits left it
+                    if trainable:
+                        group_features = actor.features_extractor(group_obs)
+                    pi = actor(group_features).view(last - first, batch, n_actions)
+                else:
+                    pi = pi[first:last]
+                target = actor_target(
+                    pi, q_a[first:last], self.actor_lambda, advice[first:last], self.learning_advice
+                ).view(-1, n_actions)
+            fused_loss = (
+                None
+                if trainable
+                else native.fit_softmax(
+                    actor.params, actor.activation, group_features, target, policy.actor_optimizer, self.actor_epochs
+                )
             )
-        )
-        if fused_loss is None:
-            loss = self._fit_actor_pytorch(obs, features, target_t)
-        else:  # the same fit in C++ (sb3_bdpi.bdpi.native)
-            loss = th.tensor(fused_loss)
+            if fused_loss is None:
+                losses.append(self._fit_actor_pytorch(group_obs, group_features, target.t().contiguous()).item())
+            else:  # the same fit in C++ (sb3_bdpi.bdpi.native)
+                losses.append(fused_loss)
         with th.no_grad():
             probs = actor(actor.features_extractor(obs) if trainable else features)
             entropy = -(probs * th.log(probs.clamp_min(1e-12))).sum(dim=-1).mean().item()
-        return loss.item(), entropy, agreement
+        return float(np.mean(losses)), entropy, agreement
 
     def _fit_actor_pytorch(self, obs: Any, features: th.Tensor, target_t: th.Tensor) -> th.Tensor:
         """The actor's fit as tensor operations (any features extractor, network or optimizer)."""
@@ -542,6 +601,8 @@ def _check_arguments(**kwargs: Any) -> None:
             f"batch_size ({kwargs['batch_size']}) is larger than buffer_size ({kwargs['buffer_size']}): "
             "each critic's minibatch must fit in the replay buffer"
         )
+    if kwargs["actor_update"] not in ACTOR_UPDATES:
+        raise ValueError(f"actor_update must be one of {ACTOR_UPDATES}, got {kwargs['actor_update']!r}")
     for name in ("critic_alpha", "actor_lambda"):
         value = kwargs[name]
         if not 0.0 < float(value) <= 1.0:
@@ -556,3 +617,8 @@ def _check_arguments(**kwargs: Any) -> None:
             "Set the number of critics with BDPI(n_critics=...), not policy_kwargs['n_critics'] "
             f"(got n_critics={kwargs['n_critics']} and policy_kwargs n_critics={policy_kwargs['n_critics']})"
         )
+
+
+def _rows(obs: Any, rows: slice) -> Any:
+    """Rows of a batch of (preprocessed) observations, a tensor or a dict of tensors."""
+    return {key: value[rows] for key, value in obs.items()} if isinstance(obs, dict) else obs[rows]

@@ -8,6 +8,9 @@ training epoch per env step) for:
 
 - ``fused``: sb3_bdpi's BDPI as it trains by default: the critic ensemble and the actor fitted
   by the C++ kernels of ``sb3_bdpi.bdpi.native`` (one pass per chunk of samples, Adam in place);
+- ``fused, joint``: the same with ``actor_update="joint"`` (the actor fitted once towards all
+  critics' targets instead of critic after critic, the paper's rule; BDPI's only actor update
+  before ``actor_update`` existed);
 - ``batched``: the same update as tensor operations (``SB3_BDPI_NATIVE=0``, and the default
   of earlier releases): the critic ensemble as one batched tensor computation, with the
   hand-written gradients of ``sb3_bdpi.bdpi.regression`` and the lean Adam step of
@@ -169,6 +172,7 @@ def main() -> None:
         env, kw = SETTINGS[name]["env"], SETTINGS[name]["kwargs"]
         models = {
             "fused": BDPI("MlpPolicy", env, seed=0, **kw),
+            "fused, joint": BDPI("MlpPolicy", env, seed=0, actor_update="joint", **kw),
             "batched": BatchedBDPI("MlpPolicy", env, seed=0, **kw),
             "autograd": AutogradBDPI("MlpPolicy", env, seed=0, **kw),
             "naive loop": NaiveLoopBDPI("MlpPolicy", env, seed=0, **kw),

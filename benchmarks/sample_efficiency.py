@@ -39,8 +39,9 @@ Hyperparameters: ``dqn`` and ``ppo`` read rl-zoo3's own ``hyperparams/{dqn,ppo}.
 Schedules (``lin_0.001``) go through rl-zoo3's ``ExperimentManager._preprocess_schedules``
 (linear over the budget of the run), ``policy_kwargs`` strings are evaluated as the zoo does,
 ``n_envs`` is honoured (env steps are summed over the envs, as ``num_timesteps`` is).
-``bdpi-joint`` is the ``bdpi`` entry with ``actor_update="joint"`` (BDPI's actor update before the
-paper's sequential one became the default); ``bdpi-light`` is the ``bdpi`` entry with 8 critics,
+``bdpi-sequential`` is the ``bdpi`` entry with ``actor_update="sequential"`` (the paper's actor
+update and BDPI's default; the CartPole-v1 and LunarLander-v3 entries ship the joint one);
+``bdpi-light`` is the ``bdpi`` entry with 8 critics,
 N_t 1, 5 critic and actor epochs, gamma 0.99, a constant learning rate of 1e-4 and the joint
 actor update (about 5x cheaper per env step), for budgets the shipped settings do not fit in;
 ``bdpi-constlr`` the entry with a constant learning rate of 1e-4 and the joint actor update.
@@ -70,9 +71,9 @@ DEFAULT_MD = ROOT / "docs" / "_bench_sample_efficiency.md"
 
 # the ``bdpi`` entry with some settings changed (the name is the algo in the CSVs and the plot)
 VARIANTS = {
-    # BDPI's actor update of the releases before actor_update existed (the default is now the
-    # paper's sequential one): the other variants were measured with it too, and keep it
-    "bdpi-joint": dict(actor_update="joint"),
+    # the paper's actor update, BDPI's default (the shipped CartPole-v1 and LunarLander-v3 entries
+    # use the joint one); the variants below were measured with the joint update, and keep it
+    "bdpi-sequential": dict(actor_update="sequential"),
     # about 5x cheaper per env step; it keeps the settings it was measured with before CartPole-v1's
     # entry got gamma 0.98 and lin_1e-4 (LunarLander-v3's entry has them already)
     "bdpi-light": dict(
@@ -98,9 +99,9 @@ EPISODE_WINDOW = 10  # training returns are averaged over this many episodes
 RATE = {
     ("bdpi", "CartPole-v1"): 11.0,
     ("bdpi-light", "CartPole-v1"): 50.0,
-    ("bdpi-joint", "CartPole-v1"): 11.0,
+    ("bdpi-sequential", "CartPole-v1"): 11.0,
     ("bdpi-constlr", "CartPole-v1"): 11.0,
-    ("bdpi-joint", "LunarLander-v3"): 3.0,
+    ("bdpi-sequential", "LunarLander-v3"): 3.0,
     ("bdpi", "LunarLander-v3"): 3.0,
     ("bdpi-light", "LunarLander-v3"): 25.0,
     ("dqn", "LunarLander-v3"): 500.0,
@@ -109,7 +110,7 @@ RATE = {
 COLORS = {
     "bdpi": "tab:red",
     "bdpi-light": "tab:orange",
-    "bdpi-joint": "tab:purple",
+    "bdpi-sequential": "tab:purple",
     "bdpi-constlr": "tab:brown",
     "dqn": "tab:blue",
     "ppo": "tab:green",

@@ -45,19 +45,29 @@ EpuckCamera-v0:
 # 25,000 steps on average 454 over seeds; with a constant 1e-4, two of the same seeds drifted
 # down to 159 and 289 by 50,000 (average 353 from 25,000 on). Keep the best model anyway (the
 # zoo's --eval-freq does): one seed still plateaus at ~400-450.
+# actor_update joint (all critics' CPI targets from the same actor, fitted together once), not
+# the paper's sequential default: with these settings, on the same 3 seeds x 50,000 steps, the
+# sequential update's evaluations from 25,000 steps on average 407 against 454 (see the
+# sample-efficiency benchmark, bdpi-sequential), and it trains ~1.5x slower here.
 CartPole-v1:
   <<: *seed-paper-proximity
   n_timesteps: !!float 5e4
   gamma: 0.98
   learning_rate: lin_1e-4
+  actor_update: joint
 
 # ECML settings for LunarLander: 16 critics, N_t 4, 20 epochs, minibatch 256, learning rate
 # 1e-4, hidden layer of 256 units. n_timesteps is our choice (about 1,000 episodes in ECML).
+# actor_update joint, not ECML's sequential update: it is what the sample-efficiency runs of this
+# entry use (the mean training return of 3 seeds passes +150 at episode 80), it trains faster
+# (~18 against ~11 env steps/s on 2 cores), and it did better on CartPole-v1; the sequential
+# update is being measured here (bdpi-sequential in the sample-efficiency benchmark).
 LunarLander-v3:
   <<: *seed-paper-proximity
   n_timesteps: !!float 3e5
   n_critic_iterations: 4
   policy_kwargs: "dict(net_arch=[256])"
+  actor_update: joint
 
 # Untuned, to be tuned: the seed paper's proximity settings as they are.
 Acrobot-v1:

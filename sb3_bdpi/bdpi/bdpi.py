@@ -149,20 +149,6 @@ class BDPI(OffPolicyAlgorithm):
             # load() builds the model without setup, then restores what was saved: a model saved
             # before actor_update existed was trained with the joint update, and goes on with it
             actor_update = "sequential" if _init_setup_model else "joint"
-        _check_arguments(
-            buffer_size=buffer_size,
-            batch_size=batch_size,
-            gamma=gamma,
-            n_critics=n_critics,
-            n_critic_iterations=n_critic_iterations,
-            critic_alpha=critic_alpha,
-            actor_lambda=actor_lambda,
-            critic_epochs=critic_epochs,
-            actor_epochs=actor_epochs,
-            actor_update=actor_update,
-            learning_advice=learning_advice,
-            policy_kwargs=policy_kwargs,
-        )
         super().__init__(
             policy,
             env,
@@ -216,6 +202,7 @@ class BDPI(OffPolicyAlgorithm):
         # A bad advisor is an error when building a model; on load (no setup here) it is stated
         # instead, so that a deployed policy loads without its lab-only advisor.
         self._strict_advisor = _init_setup_model
+        self._check_hyperparameters()
 
         if advisor is None and learning_advice > 0 and _init_setup_model:
             warnings.warn(
@@ -307,6 +294,7 @@ class BDPI(OffPolicyAlgorithm):
             return policy_shaping(probs, advice).cpu().numpy()
 
     def _check_hyperparameters(self) -> None:
+        """Reject hyperparameters BDPI cannot run with (at construction, and again at learn())."""
         _check_arguments(
             buffer_size=self.buffer_size,
             batch_size=self.batch_size,

@@ -212,26 +212,38 @@ def test_actor_fit_reaches_cpi_target(actor_update):
     th.testing.assert_close(new_pi, expected, atol=2e-3, rtol=0)
 
 
-def test_sequential_actor_update_uses_the_actor_after_each_fit():
-    """Critic i's target is computed from the actor as critic i-1's fit left it."""
+def test_sequential_actor_update_uses_the_actor_after_each_fit(monkeypatch):
+    """Critic i's target is computed from the actor as critic i-1's fit left it: recorded on the
+    PyTorch path; the fused C++ update (which makes them inside) must produce the same targets."""
     model = _model(actor_update="sequential")
+    fused_model = copy.deepcopy(model)
     obs = th.tensor([0, 1]).repeat(model.n_critics * 4)
     q = th.rand(model.n_critics, 8, 2, generator=th.Generator().manual_seed(0))
-    seen, fit = [], native.fit_softmax
+    seen, fit = [], model._fit_actor_pytorch
 
-    def recording_fit(params, activation, features, target, optimizer, epochs):
+    def recording_fit(obs, features, target_t):
         with th.no_grad():  # the actor's output on this critic's batch, before its fit
-            seen.append((model.policy.actor(features).clone(), target.clone()))
-        return fit(params, activation, features, target, optimizer, epochs)
+            seen.append((model.policy.actor(features).clone(), target_t.t().clone()))
+        return fit(obs, features, target_t)
 
-    with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(native, "fit_softmax", recording_fit)
-        model._train_actor(model.policy.preprocess(obs), q, th.full_like(q, 0.5))
+    monkeypatch.setenv("SB3_BDPI_NATIVE", "0")
+    monkeypatch.setattr(model, "_fit_actor_pytorch", recording_fit)
+    model._train_actor(model.policy.preprocess(obs), q, th.full_like(q, 0.5))
     assert len(seen) == model.n_critics
     for i, (pi_before, target) in enumerate(seen):
         expected = actor_target(pi_before.view(1, 8, 2), q[i : i + 1], model.actor_lambda)
         th.testing.assert_close(target, expected.view(-1, 2))
     assert not th.allclose(seen[0][0], seen[-1][0])  # the actor moved between the critics
+
+    monkeypatch.setenv("SB3_BDPI_NATIVE", "1")
+    if native.library() is None:
+        pytest.skip("no C++ compiler: there is no fused update to compare")
+    fused_targets, fit_cpi = [], native.fit_cpi
+    monkeypatch.setattr(native, "fit_cpi", lambda *args: fused_targets.append(fit_cpi(*args)) or fused_targets[-1])
+    fused_model._train_actor(fused_model.policy.preprocess(obs), q, th.full_like(q, 0.5))
+    assert fused_targets[0] is not None, "the fused update did not run"
+    recorded = th.stack([target.view(8, 2) for _, target in seen])
+    th.testing.assert_close(fused_targets[0][1], recorded, atol=1e-5, rtol=1e-4)
 
 
 def test_time_limit_truncation_bootstraps_termination_does_not():

@@ -14,6 +14,7 @@ from sb3_bdpi.bdpi import native
 from sb3_bdpi.bdpi.ensemble import EnsembleMLP, mlp_t, stacked_forward
 from sb3_bdpi.bdpi.optim import step_function
 from sb3_bdpi.bdpi.regression import EnsembleRegression, SoftmaxRegression, bounded_logits
+from sb3_bdpi.bdpi.targets import actor_target, cpi_weights
 
 pytestmark = pytest.mark.skipif(native.library() is None, reason="no C++ compiler: BDPI uses the PyTorch fits")
 
@@ -97,6 +98,48 @@ def test_fit_softmax_matches_pytorch(n_in, hidden, n_out, activation):
 
     fused_loss = native.fit_softmax(params(fused), fused[1], x, target, fused_optimizer, epochs)
     assert fused_loss == pytest.approx(loss.item(), rel=1e-5)
+    assert_same_state(net, optimizer, fused, fused_optimizer)
+
+
+@pytest.mark.parametrize("n_groups", [1, 3])
+@pytest.mark.parametrize("learning_advice", [0.0, 0.5])
+@pytest.mark.parametrize("n_in, hidden, n_out", [(8, 256, 4), (3, 21, 5)])
+def test_fit_cpi_matches_pytorch(n_groups, learning_advice, n_in, hidden, n_out):
+    """The fused CPI update: group after group, each group's targets (Eq. 4-5) made from the
+    actor as the previous groups' fits left it, as actor_target and SoftmaxRegression compute."""
+    th.manual_seed(2)
+    batch, epochs, actor_lambda = 70, 6, 0.3
+    net = nn.Sequential(nn.Linear(n_in, hidden), nn.Tanh(), nn.Linear(hidden, n_out))
+    optimizer = adam_with_state(net)
+    fused, fused_optimizer = twin(net, optimizer)
+    x = th.randn(n_groups * batch, n_in)
+    q_a = th.randn(n_groups, batch, n_out)
+    q_a[0, 0] = 1.0  # a tie: the first maximum is greedy, as torch.argmax picks
+    advice = th.softmax(3.0 * th.randn(n_groups, batch, n_out), dim=-1)
+    advice[0, 1] = th.nn.functional.one_hot(th.tensor(0), n_out)  # a deterministic advisor on some rows
+    params = [(net[0].weight, net[0].bias), (net[2].weight, net[2].bias)]
+
+    step, losses, targets = step_function(optimizer), [], []
+    for group in range(n_groups):
+        rows = x[group * batch : (group + 1) * batch]
+        with th.no_grad():
+            pi = th.softmax(bounded_logits(mlp_t(rows.t(), params, net[1])), dim=0).t()
+        target = actor_target(pi, q_a[group], actor_lambda, advice[group], learning_advice)
+        targets.append(target)
+        regression = SoftmaxRegression(params, net[1], target.t().contiguous())
+        for epoch in range(epochs):
+            loss, _ = regression.gradients(rows.t(), with_loss=epoch == epochs - 1)
+            step()
+        losses.append(loss.item())
+
+    weights = cpi_weights(actor_lambda, learning_advice)
+    fused_params = [(fused[0].weight, fused[0].bias), (fused[2].weight, fused[2].bias)]
+    result = native.fit_cpi(fused_params, fused[1], x, q_a, advice, weights, fused_optimizer, epochs)
+    assert result is not None
+    fused_loss, fused_targets = result
+    th.testing.assert_close(fused_targets[0, 0], targets[0][0], **TOLERANCE)  # the tie
+    th.testing.assert_close(fused_targets, th.stack(targets), **TOLERANCE)
+    assert fused_loss == pytest.approx(np.mean(losses), rel=1e-4)
     assert_same_state(net, optimizer, fused, fused_optimizer)
 
 
@@ -276,7 +319,7 @@ def test_bdpi_trains_the_same_with_and_without_native(monkeypatch, actor_update)
     model.learn(80)  # fills the buffer and creates the optimizers' states
     fused_fits = []
     fit = native._fit
-    monkeypatch.setattr(native, "_fit", lambda *args: fused_fits.append(fit(*args)) or fused_fits[-1])
+    monkeypatch.setattr(native, "_fit", lambda *args, **kw: fused_fits.append(fit(*args, **kw)) or fused_fits[-1])
     states = {}
     for flag in ("1", "0"):
         monkeypatch.setenv("SB3_BDPI_NATIVE", flag)
@@ -287,7 +330,7 @@ def test_bdpi_trains_the_same_with_and_without_native(monkeypatch, actor_update)
             warnings.simplefilter("error")  # no fallback warning either
             twin_model.train(gradient_steps=1, batch_size=16)
         states[flag] = twin_model.policy.state_dict()
-    n_fits = 1 + (model.n_critics if actor_update == "sequential" else 1)  # the critics', the actor's
+    n_fits = 2  # the critics' fit and the actor's whole CPI update
     assert len(fused_fits) == 2 * n_fits and all(loss is not None for loss in fused_fits[:n_fits])
     assert fused_fits[n_fits:] == [None] * n_fits  # disabled: the PyTorch fits
     for name, value in states["1"].items():

@@ -39,6 +39,23 @@ def test_stored_advice_matches_its_state_after_set_env():
     np.testing.assert_allclose(advice, expected_advice(obs[..., 0]), rtol=1e-6)
 
 
+def test_load_without_reset_continues_the_env_with_its_advice(tmp_path):
+    """load(force_reset=False) + learn(reset_num_timesteps=False) goes on in the same episode: the
+    advice of the state it stopped in is saved with it, so the env need not be reset for it."""
+    env = DummyVecEnv([lambda: CountingEnv(0, episode_length=50)])
+    advisor = "tests.transfer_envs:id_advisor"
+    model = BDPI("MlpPolicy", env, advisor=advisor, seed=0, **TINY).learn(20)
+    model.save(tmp_path / "model")
+    model.save_replay_buffer(tmp_path / "buffer")
+    loaded = BDPI.load(tmp_path / "model", env=env, force_reset=False)
+    loaded.load_replay_buffer(tmp_path / "buffer")
+    loaded.learn(10, reset_num_timesteps=False)
+    assert env.envs[0].unwrapped.t == 30  # the episode went on: no reset
+    obs, advice = _stored(loaded.replay_buffer)
+    np.testing.assert_array_equal(obs[:30, 0, 0], np.arange(30))  # states 0..29 in order
+    np.testing.assert_allclose(advice, expected_advice(obs[..., 0]), rtol=1e-6)
+
+
 def test_stored_advice_matches_its_state_with_images():
     env = DummyVecEnv([lambda: CountingEnv(0, 4, image=True), lambda: CountingEnv(1, 7, image=True)])
     kwargs = {**TINY, "policy_kwargs": dict(net_arch=[8], features_extractor_kwargs=dict(features_dim=16))}

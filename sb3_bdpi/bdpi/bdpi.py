@@ -24,7 +24,7 @@ from sb3_bdpi.bdpi import native
 from sb3_bdpi.bdpi.optim import step_function
 from sb3_bdpi.bdpi.policies import BDPIPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
 from sb3_bdpi.bdpi.regression import EnsembleRegression, SoftmaxRegression
-from sb3_bdpi.bdpi.targets import actor_target, critic_target, policy_shaping
+from sb3_bdpi.bdpi.targets import actor_target, cpi_weights, critic_target, policy_shaping
 from sb3_bdpi.common.advisor import check_advice, is_spec, make_advisor
 from sb3_bdpi.common.buffers import AdvisedDictReplayBuffer, AdvisedReplayBuffer
 from sb3_bdpi.common.imports import import_object
@@ -232,8 +232,10 @@ class BDPI(OffPolicyAlgorithm):
         super()._setup_model()
         lr = self.learning_rate if self.actor_learning_rate is None else self.actor_learning_rate
         self.actor_lr_schedule = as_schedule(lr)
+        saved_advice = getattr(self, "_last_advice", None)  # set by load(): the advice of _last_obs
         try:
             self._attach_advisor(self.advisor)
+            self._last_advice = saved_advice  # the same advisor: load(force_reset=False) goes on with it
         except (ImportError, OSError, ValueError, TypeError) as error:
             if self._strict_advisor:
                 raise
@@ -477,38 +479,53 @@ class BDPI(OffPolicyAlgorithm):
         trainable = policy.actor_features_trainable  # False for a parameter-free extractor
         with th.no_grad():
             features = actor.features_extractor(obs)
-            pi = actor(features).view(q_a.shape)
-            agreement = (pi.argmax(dim=-1) == advice.argmax(dim=-1)).float().mean().item()
-        groups = [(0, n_critics)] if self.actor_update == "joint" else [(i, i + 1) for i in range(n_critics)]
-        losses = []
-        for first, last in groups:  # critic after critic (sequential), or all at once (joint)
-            rows = slice(first * batch, last * batch)
-            group_obs, group_features = _rows(obs, rows), features[rows]
-            with th.no_grad():
-                if first > 0:  # the actor as the previous critics' fits left it
-                    if trainable:
-                        group_features = actor.features_extractor(group_obs)
-                    pi = actor(group_features).view(last - first, batch, n_actions)
-                else:
-                    pi = pi[first:last]
-                target = actor_target(
-                    pi, q_a[first:last], self.actor_lambda, advice[first:last], self.learning_advice
-                ).view(-1, n_actions)
-            fused_loss = (
-                None
-                if trainable
-                else native.fit_softmax(
-                    actor.params, actor.activation, group_features, target, policy.actor_optimizer, self.actor_epochs
-                )
+            agreement = float("nan")  # logged with an advisor only: a forward less without
+            if self._advise is not None:
+                same = actor(features).argmax(dim=-1) == advice.view(-1, n_actions).argmax(dim=-1)
+                agreement = same.float().mean().item()
+        n_groups = n_critics if self.actor_update == "sequential" else 1
+        fused = (
+            None
+            if trainable
+            else native.fit_cpi(  # the whole update in C++ (sb3_bdpi.bdpi.native)
+                actor.params,
+                actor.activation,
+                features,
+                q_a.view(n_groups, -1, n_actions),
+                advice.view(n_groups, -1, n_actions),
+                cpi_weights(self.actor_lambda, self.learning_advice),
+                policy.actor_optimizer,
+                self.actor_epochs,
             )
-            if fused_loss is None:
-                losses.append(self._fit_actor_pytorch(group_obs, group_features, target.t().contiguous()).item())
-            else:  # the same fit in C++ (sb3_bdpi.bdpi.native)
-                losses.append(fused_loss)
+        )
+        loss = self._train_actor_pytorch(obs, features, q_a, advice, n_groups) if fused is None else fused[0]
         with th.no_grad():
             probs = actor(actor.features_extractor(obs) if trainable else features)
             entropy = -(probs * th.log(probs.clamp_min(1e-12))).sum(dim=-1).mean().item()
-        return float(np.mean(losses)), entropy, agreement
+        return loss, entropy, agreement
+
+    def _train_actor_pytorch(
+        self, obs: Any, features: th.Tensor, q_a: th.Tensor, advice: th.Tensor, n_groups: int
+    ) -> float:
+        """:meth:`_train_actor`'s update as tensor operations, group after group (one group of
+        all critics for the joint update); returns the mean of the groups' last losses."""
+        n_critics, batch, n_actions = q_a.shape
+        actor = self.policy.actor
+        trainable = self.policy.actor_features_trainable
+        per_group = n_critics // n_groups
+        losses = []
+        for group in range(n_groups):  # critic after critic (sequential), or all at once (joint)
+            critics = slice(group * per_group, (group + 1) * per_group)
+            rows = slice(critics.start * batch, critics.stop * batch)
+            group_obs, group_features = _rows(obs, rows), features[rows]
+            with th.no_grad():  # the actor as the previous groups' fits left it
+                if trainable and group > 0:
+                    group_features = actor.features_extractor(group_obs)
+                pi = actor(group_features).view(per_group, batch, n_actions)
+                target = actor_target(pi, q_a[critics], self.actor_lambda, advice[critics], self.learning_advice)
+            target_t = target.view(-1, n_actions).t().contiguous()
+            losses.append(self._fit_actor_pytorch(group_obs, group_features, target_t).item())
+        return float(np.mean(losses))
 
     def _fit_actor_pytorch(self, obs: Any, features: th.Tensor, target_t: th.Tensor) -> th.Tensor:
         """The actor's fit as tensor operations (any features extractor, network or optimizer)."""
@@ -549,7 +566,8 @@ class BDPI(OffPolicyAlgorithm):
         )
 
     def _excluded_save_params(self) -> list[str]:
-        excluded = [*super()._excluded_save_params(), "actor_lr_schedule", "_advise", "_last_advice", "_strict_advisor"]
+        # _last_advice is saved with _last_obs, so that load(force_reset=False) continues the env
+        excluded = [*super()._excluded_save_params(), "actor_lr_schedule", "_advise", "_strict_advisor"]
         if not is_spec(self.advisor):
             excluded.append("advisor")  # a Python object: saved as a description (unsaved_advisor)
         return excluded

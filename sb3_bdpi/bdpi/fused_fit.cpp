@@ -13,6 +13,8 @@
 //    independent, so a thread fits its share of members for all epochs without synchronising.
 //  - bdpi_fit_softmax: one network, MSE between softmax(logits) and a target distribution
 //    (the actor). Threads split the batch; per epoch they meet twice to sum gradients and step.
+//  - bdpi_fit_cpi: the actor's whole CPI update, critic after critic: each critic's targets
+//    made from the actor as the previous fits left it, in the first epoch's forward pass.
 //  - bdpi_forward: outputs (or softmax probabilities) of N networks, no gradients.
 //
 // Layouts are nn.Linear's: w1 (H, I), b1 (H), w2 (A, H), b2 (A), per member for an ensemble.
@@ -409,17 +411,49 @@ struct SquaredError {
   }
 };
 
+// The actor's CPI target (Eq. 4-5) of n rows, from its probabilities p (n, A), as
+// sb3_bdpi.bdpi.targets.actor_target computes it:
+// a p + c Gamma(q) + b p * advice / (p . advice), with p itself where p . advice = 0
+struct CpiTarget {
+  const float* q;       // (rows, A): Q^A of the critic each row was sampled for
+  const float* advice;  // (rows, A): pi_src, or null (b = 0)
+  float a, b, c;
+  void operator()(const float* p, int64_t row, int n, int A, float* target) const {
+    for (int s = 0; s < n; ++s) {
+      const float* qs = q + (row + s) * A;
+      const float* ps = p + int64_t(s) * A;
+      float* ts = target + int64_t(s) * A;
+      int greedy = 0;  // torch.argmax: the first maximum, a NaN counting as the maximum
+      for (int k = 1; k < A; ++k)
+        if (!std::isnan(qs[greedy]) && (qs[k] > qs[greedy] || std::isnan(qs[k]))) greedy = k;
+      for (int k = 0; k < A; ++k) ts[k] = a * ps[k] + (k == greedy ? c : 0.0f);
+      if (b > 0.0f) {
+        const float* adv = advice + (row + s) * A;
+        float dot = 0.0f;
+        for (int k = 0; k < A; ++k) dot += ps[k] * adv[k];
+        for (int k = 0; k < A; ++k)
+          ts[k] += b * (dot > 0.0f ? ps[k] * adv[k] / std::max(dot, 1.17549435e-38f) : ps[k]);
+      }
+    }
+  }
+};
+
 // Squared error of softmax(bounded logits); logits <- its gradient, as
-// regression.SoftmaxRegression._output_gradient computes it
+// regression.SoftmaxRegression._output_gradient computes it. With `cpi`, the targets are first
+// made from these very probabilities (the first epoch of a CPI fit: its forward pass is the
+// one the target needs).
 struct SoftmaxSquaredError {
-  const float* targets;  // (B, out)
+  float* targets;  // (B, out); written only with `cpi`
   int n_out;
   float scale;
+  const CpiTarget* cpi = nullptr;
+  int64_t row = 0;  // of targets[0], in the rows of cpi's q and advice
   double operator()(int begin, int n, Scratch& k) const {
     const int A = n_out;
-    const float* target = targets + int64_t(begin) * A;
+    float* target = targets + int64_t(begin) * A;
     float* __restrict z = k.e.data();
     const float* __restrict p = softmax_chunk(z, n, A, k);
+    if (cpi) (*cpi)(p, row + begin, n, A, target);
     double sum = 0.0;
     for (int b = 0; b < n; ++b) {
       const float* pb = p + b * A;
@@ -505,11 +539,63 @@ void run_threads(int n_threads, Work work) {
 }
 #endif
 
+// One network, fitted to softmax targets group after group: rows [g B, (g + 1) B) for
+// `epochs` Adam steps, then the next group. Threads split each group's rows; per epoch they meet
+// twice, to sum gradients and step. With `cpi`, a group's targets are made from the network as
+// the previous groups' fits left it. Returns the mean over groups of their last epoch's MSE.
+double fit_softmax_groups(int n_groups, const Shape& s, int batch, const float* x, float* target,
+                          const CpiTarget* cpi, float** params, float** grads, float** exp_avg, float** exp_avg_sq,
+                          int epochs, double step, const Adam& adam, bool relu, int n_threads) {
+  const Layers param{{params[0], params[1], params[2], params[3]}}, grad{{grads[0], grads[1], grads[2], grads[3]}};
+  const Layers m{{exp_avg[0], exp_avg[1], exp_avg[2], exp_avg[3]}};
+  const Layers v{{exp_avg_sq[0], exp_avg_sq[1], exp_avg_sq[2], exp_avg_sq[3]}};
+  const float scale = 2.0f / float(int64_t(s.out) * batch);
+  n_threads = std::max(1, std::min(n_threads, batch / 64 + 1));
+  std::vector<Scratch> scratch(n_threads, Scratch(s));
+  Packed net(s), net_m(s), net_v(s);
+  std::vector<double> losses(n_threads, 0.0);
+  double loss_sum = 0.0;
+  net.pack(param);
+  net_m.pack(m);
+  net_v.pack(v);
+
+  run_threads(n_threads, [&](int t, int team, auto barrier) {
+    FlushDenormals flush;
+    Scratch& k = scratch[t];
+    const int begin = int(int64_t(batch) * t / team), end = int(int64_t(batch) * (t + 1) / team);
+    for (int g = 0; g < n_groups; ++g) {
+      const int64_t first = int64_t(g) * batch + begin;  // this thread's first row
+      for (int epoch = 0; epoch < epochs; ++epoch) {
+        k.grad.zero();
+        const SoftmaxSquaredError error{target + first * s.out, s.out, scale, epoch == 0 ? cpi : nullptr, first};
+        losses[t] = samples_pass(net, x + first * s.in, end - begin, relu, k, error);
+        barrier();
+        if (t == 0) {  // sum the threads' gradients, then one Adam step
+          for (int other = 1; other < team; ++other) k.grad.add(scratch[other].grad);
+          adam_step(net, k.grad, net_m, net_v, step + double(g) * epochs + epoch + 1, adam);
+          if (epoch == epochs - 1) {
+            double total = 0.0;
+            for (int other = 0; other < team; ++other) total += losses[other];
+            loss_sum += total / (double(s.out) * batch);
+          }
+        }
+        barrier();
+      }
+    }
+  });
+  net.unpack(param);
+  net_m.unpack(m);
+  net_v.unpack(v);
+  scratch[0].grad.unpack(grad);  // the last epoch's gradient, as torch leaves it
+  return loss_sum / std::max(1, n_groups);
+}
+
 }  // namespace
 
 extern "C" {
 
-int bdpi_fused_fit_version() { return 2; }
+
+int bdpi_fused_fit_version() { return 3; }
 
 // 1 if built with fused multiply-adds (tanh within 5 ulps; 7 without)
 int bdpi_fused_fit_fma() {
@@ -602,45 +688,25 @@ double bdpi_fit_softmax(int n_in, int n_hidden, int n_out, int batch, const floa
                         double lr, double beta1, double beta2, double eps, double weight_decay, int relu,
                         int n_threads) {
   if (n_in > kMaxDims || n_out > kMaxDims) return -1.0;
-  const Shape s{n_in, n_hidden, n_out};
   const Adam adam{lr, beta1, beta2, eps, weight_decay};
-  const Layers param{{params[0], params[1], params[2], params[3]}}, grad{{grads[0], grads[1], grads[2], grads[3]}};
-  const Layers m{{exp_avg[0], exp_avg[1], exp_avg[2], exp_avg[3]}};
-  const Layers v{{exp_avg_sq[0], exp_avg_sq[1], exp_avg_sq[2], exp_avg_sq[3]}};
-  const float scale = 2.0f / float(int64_t(n_out) * batch);
-  n_threads = std::max(1, std::min(n_threads, batch / 64 + 1));
-  std::vector<Scratch> scratch(n_threads, Scratch(s));
-  Packed net(s), net_m(s), net_v(s);
-  std::vector<double> losses(n_threads, 0.0);
-  double last_loss = 0.0;
-  net.pack(param);
-  net_m.pack(m);
-  net_v.pack(v);
+  return fit_softmax_groups(1, Shape{n_in, n_hidden, n_out}, batch, x, const_cast<float*>(target) /* read only */, nullptr, params,
+                            grads, exp_avg, exp_avg_sq, epochs, step, adam, relu != 0, n_threads);
+}
 
-  run_threads(n_threads, [&](int t, int team, auto barrier) {
-    FlushDenormals flush;
-    Scratch& k = scratch[t];
-    const int begin = int(int64_t(batch) * t / team), end = int(int64_t(batch) * (t + 1) / team);
-    for (int epoch = 0; epoch < epochs; ++epoch) {
-      k.grad.zero();
-      losses[t] = samples_pass(net, x + int64_t(begin) * n_in, end - begin, relu, k,
-                               SoftmaxSquaredError{target + int64_t(begin) * n_out, n_out, scale});
-      barrier();
-      if (t == 0) {  // sum the threads' gradients, then one Adam step
-        for (int other = 1; other < team; ++other) k.grad.add(scratch[other].grad);
-        adam_step(net, k.grad, net_m, net_v, step + epoch + 1, adam);
-        double total = 0.0;
-        for (int other = 0; other < team; ++other) total += losses[other];
-        last_loss = total / (double(n_out) * batch);
-      }
-      barrier();
-    }
-  });
-  net.unpack(param);
-  net_m.unpack(m);
-  net_v.unpack(v);
-  scratch[0].grad.unpack(grad);  // the last epoch's gradient, as torch leaves it
-  return last_loss;
+// The actor's CPI update (Eq. 4-5) towards n_groups critics, one after the other: group g's
+// targets (rows [g B, (g + 1) B) of x, q and advice) are made from the actor as fitted towards
+// groups 0..g-1, written to target (n_groups B, out), then fitted for `epochs` Adam steps.
+// advice: null without (b must be 0 then). Returns the mean over groups of their last epoch's
+// MSE; -1 if n_in or n_out is too large.
+double bdpi_fit_cpi(int n_groups, int n_in, int n_hidden, int n_out, int batch, const float* x, const float* q,
+                    const float* advice, double a, double b, double c, float* target, float** params, float** grads,
+                    float** exp_avg, float** exp_avg_sq, int epochs, double step, double lr, double beta1,
+                    double beta2, double eps, double weight_decay, int relu, int n_threads) {
+  if (n_in > kMaxDims || n_out > kMaxDims || (b > 0.0 && advice == nullptr)) return -1.0;
+  const Adam adam{lr, beta1, beta2, eps, weight_decay};
+  const CpiTarget cpi{q, advice, float(a), float(b), float(c)};
+  return fit_softmax_groups(n_groups, Shape{n_in, n_hidden, n_out}, batch, x, target, &cpi, params, grads, exp_avg,
+                            exp_avg_sq, epochs, step, adam, relu != 0, n_threads);
 }
 
 }  // extern "C"

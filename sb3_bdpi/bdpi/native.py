@@ -15,8 +15,8 @@ float32 rounding (``tests/test_native.py``).
 
 The fused path covers what the shipped settings use: float32 CPU tensors, one hidden layer,
 Tanh or ReLU, a features extractor without parameters (e.g. ``Flatten``), and
-``torch.optim.Adam`` (plain, as BDPI's policies create it). :func:`fit_ensemble` and
-:func:`fit_softmax` return ``None`` for anything else, and the caller falls back.
+``torch.optim.Adam`` (plain, as BDPI's policies create it). :func:`fit_ensemble`,
+:func:`fit_softmax` and :func:`fit_cpi` return ``None`` for anything else, and the caller falls back.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ from torch import nn
 Layer = tuple[th.Tensor, th.Tensor]  # as in sb3_bdpi.bdpi.ensemble, which uses this module
 
 SOURCE = Path(__file__).with_name("fused_fit.cpp")
-VERSION = 2  # bdpi_fused_fit_version() of the source this module calls
+VERSION = 3  # bdpi_fused_fit_version() of the source this module calls
 # The translation unit is compiled with -ffast-math but keeps NaN and infinities (so NaN inputs
 # give NaN outputs, as in torch) and the order of its sums: reassociated, the chains of
 # multiply-adds of the forward pass became trees of multiplies and adds (~5% slower; the source
@@ -158,7 +158,10 @@ def library() -> ctypes.CDLL | None:
     common = [pointers] * 4 + [ctypes.c_int, ctypes.c_double] + [ctypes.c_double] * 5 + [ctypes.c_int] * 2
     lib.bdpi_fit_ensemble.argtypes = [ctypes.c_int] * 5 + [ctypes.c_void_p] * 2 + common
     lib.bdpi_fit_softmax.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 2 + common
-    lib.bdpi_fit_ensemble.restype = lib.bdpi_fit_softmax.restype = ctypes.c_double
+    lib.bdpi_fit_cpi.argtypes = (
+        [ctypes.c_int] * 5 + [ctypes.c_void_p] * 3 + [ctypes.c_double] * 3 + [ctypes.c_void_p] + common
+    )
+    lib.bdpi_fit_ensemble.restype = lib.bdpi_fit_softmax.restype = lib.bdpi_fit_cpi.restype = ctypes.c_double
     lib.bdpi_forward.argtypes = [ctypes.c_int] * 5 + [ctypes.c_void_p, pointers, ctypes.c_void_p] + [ctypes.c_int] * 3
     lib.bdpi_forward.restype = ctypes.c_int
     return lib
@@ -241,6 +244,54 @@ def fit_softmax(
     return _fit("bdpi_fit_softmax", params, activation, x, target, optimizer, epochs)
 
 
+def fit_cpi(
+    params: list[Layer],
+    activation: nn.Module,
+    x: th.Tensor,
+    q_a: th.Tensor,
+    advice: th.Tensor | None,
+    weights: tuple[float, float, float],
+    optimizer: th.optim.Optimizer,
+    epochs: int,
+) -> tuple[float, th.Tensor] | None:
+    """The actor's CPI update (Eq. 4-5) towards G critics, one after the other, in place.
+
+    For g = 1..G: the targets of group g, ``A pi + B shaping(pi, advice) + C Gamma(Q^A_g)``
+    (:func:`sb3_bdpi.bdpi.targets.actor_target`), come from the actor as the fits towards groups
+    1..g-1 left it; then ``epochs`` Adam steps on them. G = 1 with all the rows: the joint update.
+
+    :param params: the MLP's two ``nn.Linear`` layers, weights (out, in), biases (out,)
+    :param x: inputs (G * B, in), group after group; ``q_a``: the critics' Q^A, (G, B, out);
+        ``advice``: pi_src on the same rows, (G, B, out), or None when B = 0
+    :param weights: (A, B, C) of :func:`sb3_bdpi.bdpi.targets.cpi_weights`
+    :return: the mean over groups of their last epoch's MSE and the targets (G, B, out), or None
+        if the fit is not covered (nothing was changed then)
+    """
+    n_groups, batch, n_out = q_a.shape
+    a, b, c = weights
+    rows = q_a.reshape(-1, n_out)
+    if epochs < 1 or (b > 0.0 and (advice is None or advice.shape != q_a.shape)):
+        return None
+    if advice is not None and (advice.device.type != "cpu" or advice.dtype != th.float32):
+        return None
+    target = x.new_empty(q_a.shape)
+    advice = advice.contiguous() if b > 0.0 else None  # type: ignore[union-attr]
+    loss = _fit(
+        "bdpi_fit_cpi",
+        params,
+        activation,
+        x,
+        rows,
+        optimizer,
+        epochs,
+        leading=(n_groups,),
+        batch=batch,
+        inputs=(None if advice is None else advice.data_ptr(), a, b, c, target.data_ptr()),
+        adam_steps=epochs * n_groups,
+    )
+    return None if loss is None else (loss, target)
+
+
 def _fit(
     kernel: str,
     params: list[Layer],
@@ -249,7 +300,15 @@ def _fit(
     target: th.Tensor,
     optimizer: th.optim.Optimizer,
     epochs: int,
+    leading: tuple[int, ...] | None = None,
+    batch: int | None = None,
+    inputs: tuple = (),
+    adam_steps: int | None = None,
 ) -> float | None:
+    """Call a fit kernel: (leading sizes, n_in, hidden, n_out, batch, x, target, *inputs,
+    parameters, gradients, Adam's moments, epochs, step, Adam's options, activation, threads).
+    ``leading`` defaults to the ensemble's size (none for one MLP), ``batch`` to x's rows, and
+    ``adam_steps`` (the steps the kernel makes) to ``epochs``."""
     if not _covered(params, activation, x, target):
         return None
     tensors = [p for layer in params for p in layer]
@@ -274,13 +333,14 @@ def _fit(
 
     (w1, _), (w2, _) = params
     loss = getattr(lib, kernel)(
-        *x.shape[:-2],  # n_members, for an ensemble
+        *(x.shape[:-2] if leading is None else leading),  # n_members, for an ensemble; n_groups (CPI)
         w1.shape[-1],
         w1.shape[-2],
         w2.shape[-2],
-        x.shape[-2],
+        x.shape[-2] if batch is None else batch,
         x.data_ptr(),
         target.data_ptr(),
+        *inputs,
         pointers(tensors),
         pointers([p.grad for p in tensors]),
         pointers([s["exp_avg"] for s in states]),
@@ -293,7 +353,7 @@ def _fit(
     )
     if loss < 0:  # sizes the kernel does not take (prevented by _covered)
         raise RuntimeError(f"{kernel} refused inputs {tuple(x.shape)} and layers {[tuple(t.shape) for t in tensors]}")
-    th._foreach_add_([s["step"] for s in states], float(epochs))
+    th._foreach_add_([s["step"] for s in states], float(epochs if adam_steps is None else adam_steps))
     for t in [*tensors, *moments]:  # written through raw pointers: tell autograd they changed
         th.autograd.graph.increment_version(t)
     return loss

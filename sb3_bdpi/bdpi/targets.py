@@ -58,6 +58,13 @@ def policy_shaping(pi: th.Tensor, advice: th.Tensor) -> th.Tensor:
     return th.where(dot > 0, product / dot.clamp_min(th.finfo(pi.dtype).tiny), pi)
 
 
+def cpi_weights(actor_lambda: float, learning_advice: float) -> tuple[float, float, float]:
+    """(A, B, C) of Eq. 5: C = lambda, B = (1 - C) tl, A = 1 - B - C (tl = 0: Eq. 4)."""
+    c = actor_lambda
+    b = (1.0 - c) * learning_advice
+    return 1.0 - b - c, b, c
+
+
 def actor_target(
     pi: th.Tensor,
     q_a: th.Tensor,
@@ -78,9 +85,7 @@ def actor_target(
     :param learning_advice: tl, the weight of the advice in the target
     :return: the actor's regression target, shape (N, B, |A|)
     """
-    c = actor_lambda
-    b = (1.0 - c) * learning_advice if advice is not None else 0.0
-    a = 1.0 - b - c
+    a, b, c = cpi_weights(actor_lambda, learning_advice if advice is not None else 0.0)
     target = a * pi + c * greedy(q_a)
     if b > 0.0:
         target = target + b * policy_shaping(pi, advice)  # type: ignore[arg-type]

@@ -22,7 +22,7 @@ REWARDS = th.tensor([[[1.0], [2.0]]])
 
 def _target(dones):
     q_next = th.stack([Q_NEXT_A, Q_NEXT_B])
-    return critic_target(Q_A, q_next, ACTIONS, REWARDS, th.tensor(dones), gamma=0.9, alpha=0.5)
+    return critic_target(Q_A, q_next, ACTIONS, REWARDS, th.as_tensor(dones), gamma=0.9, alpha=0.5)
 
 
 def test_critic_target_blends_taken_action_with_clipped_double_bootstrap():
@@ -274,3 +274,9 @@ def test_time_limit_truncation_bootstraps_termination_does_not():
     sample = buffer._get_samples(np.arange(n))
     # what the critic target sees: 1 only for real terminations
     np.testing.assert_array_equal(sample.dones.numpy()[:, 0], dones * (1 - timeouts))
+    # through the target, with the hand numbers of the tests above (s1 of the tiny batch):
+    truncated = sample.dones[int(np.flatnonzero(timeouts)[0])]
+    terminated = sample.dones[int(np.flatnonzero(dones * (1 - timeouts))[0])]
+    for done, q_s1 in ((truncated, 1.675), (terminated, 1.0)):  # bootstraps / does not
+        target = _target(th.stack([th.zeros(1), done]).view(1, 2, 1))
+        np.testing.assert_allclose(target.numpy(), [[[2.35, 2.0], [3.0, q_s1]]], rtol=1e-6)

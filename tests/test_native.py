@@ -234,6 +234,24 @@ def test_nan_stays_nan():
         assert out[1, 2].isnan().all() and not out[0].isnan().any() and not out[1, 3].isnan().any()
 
 
+def test_fused_critic_fits_are_independent():
+    """A member's fit sees only its own targets: changing one member's changes no other member."""
+    th.manual_seed(4)
+    mlp = EnsembleMLP(3, 4, 2, [32], nn.Tanh)
+    optimizer = adam_with_state(mlp)
+    other, other_optimizer = twin(mlp, optimizer)
+    x, target = th.randn(3, 20, 4), th.randn(3, 20, 2)
+    changed = target.clone()
+    changed[1] += 100.0
+    native.fit_ensemble(mlp.params, mlp.activation, x, target, optimizer, 5)
+    native.fit_ensemble(other.params, other.activation, x, changed, other_optimizer, 5)
+    for (w, b), (w_other, b_other) in zip(mlp.params, other.params):
+        for member in (0, 2):
+            th.testing.assert_close(w[member], w_other[member], rtol=0, atol=0)
+            th.testing.assert_close(b[member], b_other[member], rtol=0, atol=0)
+        assert not th.allclose(w[1], w_other[1])
+
+
 def test_fit_marks_parameters_modified():
     mlp = EnsembleMLP(3, 4, 2, [8], nn.Tanh)
     optimizer = adam_with_state(mlp)

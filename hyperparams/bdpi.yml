@@ -48,7 +48,7 @@ EpuckCamera-v0:
 # actor_update joint (all critics' CPI targets from the same actor, fitted together once), not
 # the paper's sequential default: with these settings, on the same 3 seeds x 50,000 steps, the
 # sequential update's evaluations from 25,000 steps on average 407 against 454 (see the
-# sample-efficiency benchmark, bdpi-sequential), and it trains ~1.5x slower here.
+# sample-efficiency benchmark, bdpi-sequential), and it trains ~13% slower here.
 CartPole-v1:
   <<: *seed-paper-proximity
   n_timesteps: !!float 5e4
@@ -59,9 +59,9 @@ CartPole-v1:
 # ECML settings for LunarLander: 16 critics, N_t 4, 20 epochs, minibatch 256, learning rate
 # 1e-4, hidden layer of 256 units. n_timesteps is our choice (about 1,000 episodes in ECML).
 # actor_update joint, not ECML's sequential update: it is what the sample-efficiency runs of this
-# entry use (the mean training return of 3 seeds passes +150 at episode 80), it trains faster
-# (~18 against ~11 env steps/s on 2 cores), and it did better on CartPole-v1; the sequential
-# update is being measured here (bdpi-sequential in the sample-efficiency benchmark).
+# entry use (the mean training return of 3 seeds passes +150 at episode 80), and it did better
+# on CartPole-v1; both train at ~16 env steps/s on 2 cores. The sequential update is being
+# measured here (bdpi-sequential in the sample-efficiency benchmark).
 LunarLander-v3:
   <<: *seed-paper-proximity
   n_timesteps: !!float 3e5

@@ -103,12 +103,13 @@ def test_fit_softmax_matches_pytorch(n_in, hidden, n_out, activation):
 
 @pytest.mark.parametrize("n_groups", [1, 3])
 @pytest.mark.parametrize("learning_advice", [0.0, 0.5])
+@pytest.mark.parametrize("n_threads", [1, 3])
 @pytest.mark.parametrize("n_in, hidden, n_out", [(8, 256, 4), (3, 21, 5)])
-def test_fit_cpi_matches_pytorch(n_groups, learning_advice, n_in, hidden, n_out):
+def test_fit_cpi_matches_pytorch(n_groups, learning_advice, n_threads, n_in, hidden, n_out):
     """The fused CPI update: group after group, each group's targets (Eq. 4-5) made from the
     actor as the previous groups' fits left it, as actor_target and SoftmaxRegression compute."""
     th.manual_seed(2)
-    batch, epochs, actor_lambda = 70, 6, 0.3
+    batch, epochs, actor_lambda = 200, 6, 0.3  # 200 rows: up to 4 threads split a group
     net = nn.Sequential(nn.Linear(n_in, hidden), nn.Tanh(), nn.Linear(hidden, n_out))
     optimizer = adam_with_state(net)
     fused, fused_optimizer = twin(net, optimizer)
@@ -117,6 +118,8 @@ def test_fit_cpi_matches_pytorch(n_groups, learning_advice, n_in, hidden, n_out)
     q_a[0, 0] = 1.0  # a tie: the first maximum is greedy, as torch.argmax picks
     advice = th.softmax(3.0 * th.randn(n_groups, batch, n_out), dim=-1)
     advice[0, 1] = th.nn.functional.one_hot(th.tensor(0), n_out)  # a deterministic advisor on some rows
+    advice[-1, 2] = 0.0  # no information: the shaping keeps pi
+    q_a[-1, 3, 1] = float("nan")  # greedy: torch.argmax's NaN
     params = [(net[0].weight, net[0].bias), (net[2].weight, net[2].bias)]
 
     step, losses, targets = step_function(optimizer), [], []
@@ -134,7 +137,12 @@ def test_fit_cpi_matches_pytorch(n_groups, learning_advice, n_in, hidden, n_out)
 
     weights = cpi_weights(actor_lambda, learning_advice)
     fused_params = [(fused[0].weight, fused[0].bias), (fused[2].weight, fused[2].bias)]
-    result = native.fit_cpi(fused_params, fused[1], x, q_a, advice, weights, fused_optimizer, epochs)
+    threads = th.get_num_threads()
+    th.set_num_threads(n_threads)  # the rows of a group split between threads, or not
+    try:
+        result = native.fit_cpi(fused_params, fused[1], x, q_a, advice, weights, fused_optimizer, epochs)
+    finally:
+        th.set_num_threads(threads)
     assert result is not None
     fused_loss, fused_targets = result
     th.testing.assert_close(fused_targets[0, 0], targets[0][0], **TOLERANCE)  # the tie

@@ -56,6 +56,22 @@ def test_load_without_reset_continues_the_env_with_its_advice(tmp_path):
     np.testing.assert_allclose(advice, expected_advice(obs[..., 0]), rtol=1e-6)
 
 
+def test_load_without_reset_restarts_the_env_where_the_saved_advice_does_not_fit(tmp_path):
+    """Another number of envs, or another advisor, than the saved advice was made for: reset."""
+    advisor = "tests.transfer_envs:id_advisor"
+    BDPI("MlpPolicy", CountingEnv(0, episode_length=50), advisor=advisor, seed=0, **TINY).learn(20).save(tmp_path / "m")
+    two_envs = DummyVecEnv([lambda: CountingEnv(0, episode_length=50), lambda: CountingEnv(1, episode_length=50)])
+    BDPI.load(tmp_path / "m", env=two_envs, force_reset=False).learn(10, reset_num_timesteps=False)
+    assert [env.unwrapped.t for env in two_envs.envs] == [5, 5]  # reset, then 5 steps each
+
+    env = DummyVecEnv([lambda: CountingEnv(0, episode_length=50)])
+    BDPI("MlpPolicy", env, advisor=advisor, seed=0, **TINY).learn(20).save(tmp_path / "m")
+    other = "tests.transfer_envs:reversed_id_advisor"
+    loaded = BDPI.load(tmp_path / "m", env=env, force_reset=False, advisor=other)
+    loaded.learn(10, reset_num_timesteps=False)
+    assert loaded.advisor == other and env.envs[0].unwrapped.t == 10  # reset for the new advisor's advice
+
+
 def test_stored_advice_matches_its_state_with_images():
     env = DummyVecEnv([lambda: CountingEnv(0, 4, image=True), lambda: CountingEnv(1, 7, image=True)])
     kwargs = {**TINY, "policy_kwargs": dict(net_arch=[8], features_extractor_kwargs=dict(features_dim=16))}

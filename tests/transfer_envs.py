@@ -44,6 +44,11 @@ def id_advisor(proximity):
     return np.stack([np.ones_like(state_id), state_id + 1], axis=1)
 
 
+def reversed_id_advisor(proximity):
+    """id_advisor's advice with the actions swapped."""
+    return id_advisor(proximity)[:, ::-1].copy()
+
+
 def expected_advice(state_id):
     state_id = np.asarray(state_id, dtype=np.float64)
     return np.stack([1 / (state_id + 2), (state_id + 1) / (state_id + 2)], axis=-1)

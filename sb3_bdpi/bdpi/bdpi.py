@@ -235,7 +235,8 @@ class BDPI(OffPolicyAlgorithm):
         saved_advice = getattr(self, "_last_advice", None)  # set by load(): the advice of _last_obs
         try:
             self._attach_advisor(self.advisor)
-            self._last_advice = saved_advice  # the same advisor: load(force_reset=False) goes on with it
+            self._last_advice = saved_advice  # load(force_reset=False) goes on with it (load() drops
+            # it where another advisor is given)
         except (ImportError, OSError, ValueError, TypeError) as error:
             if self._strict_advisor:
                 raise
@@ -330,7 +331,7 @@ class BDPI(OffPolicyAlgorithm):
     ) -> Any:
         self._check_advisor_present()
         self._check_hyperparameters()  # again: they may have been changed since, or on load
-        if self._last_advice is None:
+        if self._last_advice is None or len(self._last_advice) != self.n_envs:
             self._last_obs = None  # reset the env: the advice needs the infos of the first states
         env_reset = reset_num_timesteps or self._last_obs is None  # what super() resets the env on
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
@@ -571,6 +572,22 @@ class BDPI(OffPolicyAlgorithm):
         if not is_spec(self.advisor):
             excluded.append("advisor")  # a Python object: saved as a description (unsaved_advisor)
         return excluded
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfBDPI],
+        path: Any,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfBDPI:
+        model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        if "advisor" in kwargs:  # the saved advice came from the saved advisor: the env restarts
+            model._last_advice = None
+        return model
 
     def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
         unsaved = self.unsaved_advisor

@@ -414,6 +414,7 @@ struct SquaredError {
 // The actor's CPI target (Eq. 4-5) of n rows, from its probabilities p (n, A), as
 // sb3_bdpi.bdpi.targets.actor_target computes it:
 // a p + c Gamma(q) + b p * advice / (p . advice), with p itself where p . advice = 0
+// (denormals flushed: also where p . advice < 1.2e-38, which torch would still divide by)
 struct CpiTarget {
   const float* q;       // (rows, A): Q^A of the critic each row was sampled for
   const float* advice;  // (rows, A): pi_src, or null (b = 0)

@@ -270,12 +270,13 @@ def fit_cpi(
     n_groups, batch, n_out = q_a.shape
     a, b, c = weights
     rows = q_a.reshape(-1, n_out)
+    advice = advice if b > 0.0 else None  # not read without learning-time advice
     if epochs < 1 or (b > 0.0 and (advice is None or advice.shape != q_a.shape)):
         return None
     if advice is not None and (advice.device.type != "cpu" or advice.dtype != th.float32):
         return None
     target = x.new_empty(q_a.shape)
-    advice = advice.contiguous() if b > 0.0 else None  # type: ignore[union-attr]
+    advice = None if advice is None else advice.contiguous()
     loss = _fit(
         "bdpi_fit_cpi",
         params,

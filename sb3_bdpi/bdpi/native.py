@@ -262,8 +262,8 @@ def fit_cpi(
 
     :param params: the MLP's two ``nn.Linear`` layers, weights (out, in), biases (out,)
     :param x: inputs (G * B, in), group after group; ``q_a``: the critics' Q^A, (G, B, out);
-        ``advice``: pi_src on the same rows, (G, B, out), or None when B = 0
-    :param weights: (A, B, C) of :func:`sb3_bdpi.bdpi.targets.cpi_weights`
+        ``advice``: pi_src on the same rows, (G, B, out), or None without learning-time advice
+    :param weights: (A, B, C) of :func:`sb3_bdpi.bdpi.targets.cpi_weights` (B = 0: advice not read)
     :return: the mean over groups of their last epoch's MSE and the targets (G, B, out), or None
         if the fit is not covered (nothing was changed then)
     """

@@ -59,9 +59,10 @@ CartPole-v1:
 # ECML settings for LunarLander: 16 critics, N_t 4, 20 epochs, minibatch 256, learning rate
 # 1e-4, hidden layer of 256 units. n_timesteps is our choice (about 1,000 episodes in ECML).
 # actor_update joint, not ECML's sequential update: it is what the sample-efficiency runs of this
-# entry use (the mean training return of 3 seeds passes +150 at episode 80), and it did better
-# on CartPole-v1; both train at ~16 env steps/s on 2 cores. The sequential update is being
-# measured here (bdpi-sequential in the sample-efficiency benchmark).
+# entry use (the mean training return of 3 seeds passes +150 at episode 80 and is 217 over
+# episodes 291-300), and it did better on CartPole-v1; both train at ~16 env steps/s on 2 cores.
+# The sequential update is not measured here yet (bdpi-sequential in the sample-efficiency
+# benchmark: 1 seed, 44 episodes so far).
 LunarLander-v3:
   <<: *seed-paper-proximity
   n_timesteps: !!float 3e5

@@ -14,8 +14,8 @@ them with ``predict(deterministic=True)``, as the zoo's evaluation does. Per run
   (0 = the same action everywhere, a policy that ignores its observation);
 - "agrees": the share of states where it picks the controller's most likely action.
 
-Baseline, in the same run: an untrained BDPI of the same settings for each policy kind (the
-network every run starts from, up to its seed).
+Baseline, in the same run: an untrained BDPI with the same networks for each kind of run
+(proximity, camera): where training starts from, up to the seed.
 """
 
 from __future__ import annotations
@@ -59,6 +59,7 @@ def untrained_like(model: BDPI, seed: int) -> BDPI:
 
 
 def describe(actions: np.ndarray, controller_actions: np.ndarray, n_actions: int) -> str:
+    """A table row's tail: action shares, "reacts", "agrees"."""
     shares = np.bincount(actions, minlength=n_actions) / len(actions)
     reacts = 1.0 - shares.max()
     agrees = float(np.mean(actions == controller_actions))
@@ -77,23 +78,22 @@ def main() -> None:
         raise SystemExit(f"no final models under {args.results / 'runs'} (expected {expected})")
     th.set_num_threads(1)
     frames, proximity = probe_states(args.steps, args.seed)
+    states = {"proximity": proximity, "camera": frames}
     controller_actions = epuck_gym.BraitenbergController()(proximity).argmax(axis=1)
-    names = ACTION_NAMES
     print(f"{len(frames)} probe states (EpuckCamera-v0 16x12, BraitenbergController, seed {args.seed})\n")
-    print("| run | seed | " + " | ".join(names) + " | reacts | agrees |")
-    print("|---|---|" + "---:|" * (len(names) + 2))
+    print("| run | seed | " + " | ".join(ACTION_NAMES) + " | reacts | agrees |")
+    print("|---|---|" + "---:|" * (len(ACTION_NAMES) + 2))
     untrained: dict[str, BDPI] = {}
     for path in models:
         setting, seed = path.parts[-5], path.parts[-4].removeprefix("seed")
-        model = BDPI.load(path, device="cpu")
-        states = proximity if setting == "proximity" else frames
-        actions, _ = model.predict(states, deterministic=True)
-        print(f"| {setting} | {seed} | {describe(actions, controller_actions, len(names))}")
         kind = "proximity" if setting == "proximity" else "camera"
+        model = BDPI.load(path, device="cpu")
+        actions, _ = model.predict(states[kind], deterministic=True)
+        print(f"| {setting} | {seed} | {describe(actions, controller_actions, len(ACTION_NAMES))}")
         untrained.setdefault(kind, untrained_like(model, int(seed)))
     for kind, model in untrained.items():
-        actions, _ = model.predict(proximity if kind == "proximity" else frames, deterministic=True)
-        print(f"| untrained ({kind}) | – | {describe(actions, controller_actions, len(names))}")
+        actions, _ = model.predict(states[kind], deterministic=True)
+        print(f"| untrained ({kind}) | – | {describe(actions, controller_actions, len(ACTION_NAMES))}")
 
 
 if __name__ == "__main__":

@@ -38,7 +38,8 @@ budget of the run), ``policy_kwargs`` strings are evaluated as the zoo does, ``n
 honoured (env steps are summed over the envs, as ``num_timesteps`` is).
 
 After the runs, ``sample_efficiency_report.py`` writes the plot (``docs/_static/sample_efficiency.png``)
-and the table (``docs/_bench_sample_efficiency.md``) from every CSV in ``--out``.
+and the table (``docs/_bench_sample_efficiency.md``) from every CSV in ``--out``; for another
+``--out`` than ``benchmarks/results``, into that folder.
 """
 
 from __future__ import annotations
@@ -624,7 +625,11 @@ def main(argv: list[str] | None = None) -> None:
         if problems:  # before any run starts: a run failing in the pool would stop the others
             sys.exit("cannot continue these runs:\n" + "\n".join(f"- {problem}" for problem in problems))
         run_jobs(jobs, args.jobs, command, args.out / INVOCATIONS)
-    write_report(args.out, eval_episodes=args.eval_episodes)
+    if args.out.resolve() == DEFAULT_OUT.resolve():  # the docs' report
+        write_report(args.out, eval_episodes=args.eval_episodes)
+    else:  # elsewhere: next to the CSVs, not over the docs' one
+        png, md = args.out / "sample_efficiency.png", args.out / "sample_efficiency.md"
+        write_report(args.out, png, md, eval_episodes=args.eval_episodes)
 
 
 if __name__ == "__main__":

@@ -46,6 +46,24 @@ def test_same_seed_and_actions_give_identical_runs(env_id):
     env_b.close()
 
 
+@pytest.mark.xfail(
+    strict=True,
+    reason="known bug: reset moves the robot but keeps PyBullet's cached contacts with the floor, "
+    "so the first steps after a seeded reset depend on the previous episode (by up to 3 mm)",
+)
+def test_seeded_reset_forgets_the_previous_episode():
+    fresh = EpuckEnv()
+    fresh.reset(seed=123)
+    expected = fresh.step(3)[4]["pose"]
+    fresh.close()
+    env = EpuckEnv()
+    for _ in range(3):  # short episodes that end near the start pose
+        env.reset(seed=123)
+        pose = env.step(3)[4]["pose"]
+        assert np.array_equal(pose, expected)
+    env.close()
+
+
 def test_different_seeds_give_different_starts():
     env = EpuckEnv()
     poses = {tuple(env.reset(seed=s)[1]["pose"]) for s in range(10)}

@@ -7,10 +7,22 @@ happens at import (no PyBullet client is started until an environment is made).
 from gymnasium.envs.registration import register
 
 from epuck_gym.controller import BraitenbergController
-from epuck_gym.envs.core import EpuckEnv
-from epuck_gym.envs.task import ACTION_NAMES
+from epuck_gym.envs.core import BaseRobot, BaseRoom, BaseTask, EpuckEnv
+from epuck_gym.envs.robot import Epuck
+from epuck_gym.envs.room import Room
+from epuck_gym.envs.task import ACTION_NAMES, NavigationTask
 
-__all__ = ["ACTION_NAMES", "BraitenbergController", "EpuckEnv"]
+__all__ = [
+    "ACTION_NAMES",
+    "BaseRobot",
+    "BaseRoom",
+    "BaseTask",
+    "BraitenbergController",
+    "Epuck",
+    "EpuckEnv",
+    "NavigationTask",
+    "Room",
+]
 __version__ = "0.1.0"
 
 MAX_EPISODE_STEPS = 500  # the paper's episode length (truncation, never termination)

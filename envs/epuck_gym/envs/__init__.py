@@ -1,5 +1,5 @@
-"""Environment modules: robot, room, task, and the env that composes them."""
+"""Environment modules: the base classes and the env (core), and the paper's robot, room and task."""
 
-from epuck_gym.envs.core import EpuckEnv
+from epuck_gym.envs.core import BaseRobot, BaseRoom, BaseTask, EpuckEnv
 
-__all__ = ["EpuckEnv"]
+__all__ = ["BaseRobot", "BaseRoom", "BaseTask", "EpuckEnv"]

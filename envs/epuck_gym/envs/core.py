@@ -1,34 +1,42 @@
-"""The gymnasium environment: an e-puck robot + a room + the navigation task."""
+"""The parts of an e-puck env (robot, room, task) as base classes, and the env that composes them.
+
+An env is a robot in a room doing a task, all in one PyBullet client that the env owns. The
+parts of the paper's setting are :class:`~epuck_gym.envs.robot.Epuck`,
+:class:`~epuck_gym.envs.room.Room` and :class:`~epuck_gym.envs.task.NavigationTask`; a new room
+or task is a subclass of :class:`BaseRoom` or :class:`BaseTask` in a file of its own, passed
+to :class:`EpuckEnv`.
+"""
 
 from __future__ import annotations
 
 import math
-from typing import Any
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
+from typing import Any, TypeVar
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from epuck_gym.envs import robot as epuck
-from epuck_gym.envs.robot import Epuck
-from epuck_gym.envs.room import Room
-from epuck_gym.envs.task import N_ACTIONS, NavigationTask
 from epuck_gym.pybullet import PyBullet
 
 PHYSICS_TIMESTEP = 1.0 / 240.0
 CONTROL_SUBSTEPS = 12  # control period dt = 12 / 240 s = 0.05 s
-DEFAULT_SPEED_INCREMENT = epuck.MAX_WHEEL_SPEED / 4  # four presses from standstill to top speed
 OBS_MODES = ("proximity", "camera")
 _TOPDOWN_HEIGHT = 10.0  # metres above the floor
 
+Pose = tuple[float, float, float]  # x, y (m), heading theta (rad), world frame
 
-def _positive_int(name: str, value: Any) -> int:
+
+def positive_int(name: str, value: Any) -> int:
+    """``value`` as an int, or a ValueError naming ``name`` unless it is a positive integer."""
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value <= 0:
         raise ValueError(f"{name} must be a positive integer, got {value!r}")
     return int(value)
 
 
-def _positive_float(name: str, value: Any) -> float:
+def positive_float(name: str, value: Any) -> float:
+    """``value`` as a float, or a ValueError naming ``name`` unless it is positive and finite."""
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -38,32 +46,207 @@ def _positive_float(name: str, value: Any) -> float:
     return v
 
 
+class BaseRobot(ABC):
+    """A two-wheeled robot with proximity rays and a front camera.
+
+    A robot is made first and built later, by the env, in the env's PyBullet client
+    (:meth:`build`). Subclasses set these attributes in ``__init__``:
+
+    - ``radius``: body radius (m); start poses keep the body clear of every obstacle;
+    - ``max_wheel_speed``: wheel speed limit, both directions (rad/s);
+    - ``ray_length``: proximity ray length (m), ``n_rays``: how many rays;
+    - ``camera_width``, ``camera_height``: camera image size (pixels).
+    """
+
+    radius: float
+    max_wheel_speed: float
+    ray_length: float
+    n_rays: int
+    camera_width: int
+    camera_height: int
+    sim: PyBullet | None = None
+    body_id: int = -1
+
+    def build(self, sim: PyBullet) -> None:
+        """Create the robot's body in ``sim``. A robot lives in one client: build it once."""
+        if self.sim is not None:
+            raise ValueError(
+                f"this {type(self).__name__} is already built in another env; give each env its own "
+                "robot (pass the class or a factory, e.g. functools.partial, to share settings)"
+            )
+        self.sim = sim
+        self.body_id = self._create_body(sim)
+
+    @abstractmethod
+    def _create_body(self, sim: PyBullet) -> int:
+        """Create the body in ``sim`` and return its id."""
+
+    @abstractmethod
+    def reset(self, x: float, y: float, theta: float) -> None:
+        """Place the robot at rest at (x, y) facing ``theta``, wheels stopped."""
+
+    @abstractmethod
+    def set_wheel_speeds(self, left: float, right: float) -> None:
+        """Motor target angular velocities (rad/s), held until changed."""
+
+    @abstractmethod
+    def pose(self) -> Pose:
+        """(x, y, yaw) of the body centre."""
+
+    @abstractmethod
+    def ray_endpoints(self, x: float, y: float, theta: float) -> tuple[list, list]:
+        """Start and end points [(x, y, z)] of the ``n_rays`` proximity rays at this pose."""
+
+    @abstractmethod
+    def camera(self, x: float, y: float, theta: float) -> np.ndarray:
+        """What the front camera sees at this pose: (camera_height, camera_width, 3) uint8."""
+
+
+class BaseRoom(ABC):
+    """A room centred at the origin whose floor lies within |x|, |y| ≤ ``half_size``.
+
+    A room is a description: :meth:`build` creates its static bodies in a client and keeps
+    nothing, so one room object may serve several envs. Subclasses set ``half_size`` and
+    implement :meth:`build` and :meth:`clearance`; random start positions and the check of a
+    chosen one come from these.
+    """
+
+    half_size: float
+
+    @abstractmethod
+    def build(self, sim: PyBullet) -> list[int]:
+        """Create the floor (top face at z = 0), walls and obstacles in ``sim``; return their ids."""
+
+    @abstractmethod
+    def clearance(self, x: float, y: float) -> float:
+        """Distance (m) from the point (x, y) to the nearest wall or obstacle; negative inside one."""
+
+    @property
+    def extent(self) -> float:
+        """Half the side of the square that holds the whole room (what a top-down render shows)."""
+        return self.half_size
+
+    def sample_position(self, rng: np.random.Generator, margin: float) -> tuple[float, float]:
+        """A uniformly random (x, y) at least ``margin`` from every wall and obstacle (rejection sampling)."""
+        lim = self.half_size - margin
+        while True:
+            x, y = rng.uniform(-lim, lim, size=2)
+            if self.clearance(x, y) >= margin:
+                return float(x), float(y)
+
+    def check_position(self, x: float, y: float, radius: float) -> None:
+        """Raise a ValueError saying what is allowed unless a body of ``radius`` fits at (x, y)."""
+        lim = self.half_size - radius
+        if max(abs(x), abs(y)) > lim:
+            raise ValueError(f"pose ({x:.3f}, {y:.3f}) puts the robot through a wall: need |x|, |y| <= {lim:.3f} m")
+        if self.clearance(x, y) < radius:
+            raise ValueError(self.overlap_error(x, y, radius))
+
+    def overlap_error(self, x: float, y: float, radius: float) -> str:
+        """The message of :meth:`check_position` when a body at (x, y) overlaps an obstacle."""
+        return f"pose ({x:.3f}, {y:.3f}) overlaps an obstacle: keep the centre at least {radius:.3f} m from it"
+
+
+class BaseTask(ABC):
+    """What the robot is asked to do: what the actions do, the reward, when an episode ends, where it starts.
+
+    The env attaches the task to its robot and room (:meth:`attach`; then ``self.robot`` and
+    ``self.room``). Subclasses set ``n_actions`` (the action space is ``Discrete(n_actions)``)
+    and implement :meth:`wheel_speeds` and :meth:`reward`; the other methods have defaults.
+    ``penalty_distance`` only colours the rendered rays (red when nearer).
+    """
+
+    n_actions: int
+    penalty_distance: float = 0.0
+    start_clearance: float = 0.02  # free space kept around the body in random start poses (m)
+    robot: BaseRobot | None = None
+    room: BaseRoom | None = None
+
+    def attach(self, robot: BaseRobot, room: BaseRoom) -> None:
+        """Give the task the robot and room of its env. A task serves one env: attach it once."""
+        if self.robot is not None:
+            raise ValueError(
+                f"this {type(self).__name__} is already attached to another env; give each env its own "
+                "task (pass the class or a factory, e.g. functools.partial, to share settings)"
+            )
+        self.robot, self.room = robot, room
+
+    @abstractmethod
+    def wheel_speeds(self, action: int, left: float, right: float) -> tuple[float, float]:
+        """New (left, right) wheel speeds (rad/s) after ``action``, from the current ones."""
+
+    @abstractmethod
+    def reward(self, action: int, pose: Pose, distances: np.ndarray) -> float:
+        """Reward of a step: ``action`` taken, then the robot at ``pose`` saw ``distances`` (m) on its rays."""
+
+    def terminated(self, action: int, pose: Pose, distances: np.ndarray) -> bool:
+        """Whether the episode ends after this step (the same arguments as :meth:`reward`). Never, by default."""
+        return False
+
+    def reset(self, rng: np.random.Generator) -> None:
+        """Start an episode, after the robot is placed (for tasks that keep episode state)."""
+        return None
+
+    def sample_start_pose(self, rng: np.random.Generator) -> Pose:
+        """A uniformly random pose ``start_clearance`` clear of everything, heading uniform in [−π, π)."""
+        x, y = self.room.sample_position(rng, self.robot.radius + self.start_clearance)
+        return x, y, float(rng.uniform(-math.pi, math.pi))
+
+    def check_pose(self, pose: Sequence[float]) -> Pose:
+        """Validate a user-chosen start pose; raise ValueError saying what is allowed."""
+        try:
+            x, y, theta = (float(v) for v in pose)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"pose must be three numbers (x, y, theta), got {pose!r}") from err
+        if not all(math.isfinite(v) for v in (x, y, theta)):
+            raise ValueError(f"pose must be finite, got {pose!r}")
+        self.room.check_position(x, y, self.robot.radius)
+        return x, y, theta
+
+
+Part = TypeVar("Part", BaseRobot, BaseRoom, BaseTask)
+
+
+def _make_part(name: str, value: Part | Callable[[], Part], base: type[Part]) -> Part:
+    """``value`` if it is a part, else what calling it (a class or factory) makes."""
+    part = value if isinstance(value, base) or not callable(value) else value()
+    if not isinstance(part, base):
+        raise TypeError(f"{name} must be a {base.__name__} or a class or factory that makes one, got {value!r}")
+    return part
+
+
 class EpuckEnv(gym.Env):
-    """An e-puck in a square room with a pillar (the paper's navigation task).
+    """A robot in a room doing a task; by default the paper's: an e-puck in a square room with a pillar.
 
-    Actions (``Discrete(5)``): 0 stay (keep wheel speeds), 1 accelerate the left motor,
-    2 accelerate the right motor, 3 accelerate both, 4 decelerate both. Each changes the
-    wheel speed by ``speed_increment``; speeds are clipped to ±6.28 rad/s.
+    Default task (:class:`~epuck_gym.envs.task.NavigationTask`), actions (``Discrete(5)``):
+    0 stay (keep wheel speeds), 1 accelerate the left motor, 2 accelerate the right motor,
+    3 accelerate both, 4 decelerate both. Each changes the wheel speed by ``speed_increment``;
+    speeds are clipped to ±6.28 rad/s. Reward: +1 when the action is 3, −1 when any proximity
+    ray sees an obstacle closer than 10 cm (from the body surface); the two add up.
 
-    Reward: +1 when the action is 3, −1 when any proximity ray sees an obstacle closer than
-    10 cm (from the body surface); the two add up.
-
-    Observations: ``obs_mode="proximity"``: the 8 proximity activations,
+    Observations: ``obs_mode="proximity"``: the robot's proximity activations,
     ``1 − min(d, ray_length) / ray_length`` (0 = nothing in range, 1 = touching), float32.
     ``obs_mode="camera"``: the front camera image (camera_height, camera_width, 3) uint8.
-    In both modes ``info`` holds ``"proximity"`` (the 8 activations), ``"distances"`` (metres,
+    In both modes ``info`` holds ``"proximity"`` (the activations), ``"distances"`` (metres,
     at most ``ray_length``) and ``"pose"`` (x, y, theta).
 
-    Episodes never terminate; the registered ids truncate them after 500 steps.
+    The default task never terminates an episode; the registered ids truncate them after 500 steps.
 
     :param obs_mode: "proximity" or "camera".
     :param render_mode: None or "rgb_array" (top-down view with the proximity rays).
-    :param camera_width: camera image width in pixels.
-    :param camera_height: camera image height in pixels.
-    :param camera_fov: horizontal camera field of view in degrees (real e-puck: 56°).
-    :param ray_length: proximity ray length from the body surface in metres.
-    :param speed_increment: wheel speed change per accelerate/decelerate action in rad/s.
+    :param camera_width: camera image width in pixels (default robot only; 64).
+    :param camera_height: camera image height in pixels (default robot only; 48).
+    :param camera_fov: horizontal camera field of view in degrees (default robot only; 56°, the real e-puck's).
+    :param ray_length: proximity ray length from the body surface in metres (default robot only; 0.2).
+    :param speed_increment: wheel speed change per accelerate/decelerate action in rad/s
+        (default task only; a quarter of the robot's top speed).
     :param render_size: side of the square top-down render in pixels.
+    :param robot: the robot (a :class:`BaseRobot`, or a class or factory that makes one);
+        default: an :class:`~epuck_gym.envs.robot.Epuck` with the camera and ray arguments above.
+    :param room: the room (a :class:`BaseRoom`, or a class or factory); default: the paper's
+        :class:`~epuck_gym.envs.room.Room`.
+    :param task: the task (a :class:`BaseTask`, or a class or factory); default: the paper's
+        :class:`~epuck_gym.envs.task.NavigationTask` with ``speed_increment``.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": int(1.0 / (CONTROL_SUBSTEPS * PHYSICS_TIMESTEP))}
@@ -72,58 +255,66 @@ class EpuckEnv(gym.Env):
         self,
         obs_mode: str = "proximity",
         render_mode: str | None = None,
-        camera_width: int = 64,
-        camera_height: int = 48,
-        camera_fov: float = 56.0,
-        ray_length: float = 0.2,
-        speed_increment: float = DEFAULT_SPEED_INCREMENT,
+        camera_width: int | None = None,
+        camera_height: int | None = None,
+        camera_fov: float | None = None,
+        ray_length: float | None = None,
+        speed_increment: float | None = None,
         render_size: int = 256,
+        *,
+        robot: BaseRobot | Callable[[], BaseRobot] | None = None,
+        room: BaseRoom | Callable[[], BaseRoom] | None = None,
+        task: BaseTask | Callable[[], BaseTask] | None = None,
     ) -> None:
+        # Imported here: these default parts subclass the base classes of this module.
+        from epuck_gym.envs.robot import Epuck
+        from epuck_gym.envs.room import Room
+        from epuck_gym.envs.task import NavigationTask
+
         if obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {obs_mode!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
-        camera_width = _positive_int("camera_width", camera_width)
-        camera_height = _positive_int("camera_height", camera_height)
-        camera_fov = _positive_float("camera_fov", camera_fov)
-        if camera_fov >= 180.0:
-            raise ValueError(f"camera_fov must be below 180 degrees, got {camera_fov!r}")
-        ray_length = _positive_float("ray_length", ray_length)
-        speed_increment = _positive_float("speed_increment", speed_increment)
-        self.render_size = _positive_int("render_size", render_size)
+        self.render_size = positive_int("render_size", render_size)
+        # The camera, ray and speed arguments configure the default robot and task (None: their defaults).
+        robot_kwargs = _given(
+            camera_width=camera_width, camera_height=camera_height, camera_fov=camera_fov, ray_length=ray_length
+        )
+        task_kwargs = _given(speed_increment=speed_increment)
+        if robot is not None and robot_kwargs:
+            raise ValueError(f"{', '.join(robot_kwargs)} configure the default robot; set them on the robot you pass")
+        if task is not None and task_kwargs:
+            raise ValueError(f"{', '.join(task_kwargs)} configures the default task; set it on the task you pass")
+        self.robot = _make_part("robot", robot, BaseRobot) if robot is not None else Epuck(**robot_kwargs)
+        self.room = _make_part("room", room, BaseRoom) if room is not None else Room()
+        self.task = _make_part("task", task, BaseTask) if task is not None else NavigationTask(**task_kwargs)
 
         self.obs_mode = obs_mode
         self.render_mode = render_mode
         self.dt = CONTROL_SUBSTEPS * PHYSICS_TIMESTEP
         self.n_substeps = CONTROL_SUBSTEPS
 
-        self.action_space = spaces.Discrete(N_ACTIONS)
-        if obs_mode == "proximity":
-            self.observation_space = spaces.Box(0.0, 1.0, (len(epuck.SENSOR_ANGLES_DEG),), np.float32)
-        else:
-            self.observation_space = spaces.Box(0, 255, (camera_height, camera_width, 3), np.uint8)
-
         self._sim = PyBullet(timestep=PHYSICS_TIMESTEP)
-        self.room = Room()
-        self.room.build(self._sim)
-        self.robot = Epuck(
-            self._sim,
-            ray_length=ray_length,
-            camera_width=camera_width,
-            camera_height=camera_height,
-            camera_fov=camera_fov,
-        )
-        self.task = NavigationTask(
-            self.room,
-            robot_radius=epuck.BODY_RADIUS,
-            max_wheel_speed=epuck.MAX_WHEEL_SPEED,
-            speed_increment=speed_increment,
-        )
+        try:
+            self.room.build(self._sim)
+            self.robot.build(self._sim)
+            self.task.attach(self.robot, self.room)
+        except BaseException:
+            self._sim.close()
+            raise
+        self._n_actions = int(self.task.n_actions)
+        self.action_space = spaces.Discrete(self._n_actions)
+        if obs_mode == "proximity":
+            self.observation_space = spaces.Box(0.0, 1.0, (self.robot.n_rays,), np.float32)
+        else:
+            self.observation_space = spaces.Box(
+                0, 255, (self.robot.camera_height, self.robot.camera_width, 3), np.uint8
+            )
         self._camera = obs_mode == "camera"
-        self._ray_length = ray_length
+        self._ray_length = self.robot.ray_length
         self._left = self._right = 0.0
         self._last_pose = (0.0, 0.0, 0.0)
-        self._last_fraction = np.ones(len(epuck.SENSOR_ANGLES_DEG))
+        self._last_fraction = np.ones(self.robot.n_rays)
         self._topdown_projection: tuple[float, ...] | None = None
 
     # ------------------------------------------------------------------ gymnasium API
@@ -143,8 +334,8 @@ class EpuckEnv(gym.Env):
         # Reset pose and joints in place: rebuilding the scene would be about 20 times slower.
         self.robot.reset(x, y, theta)
         self._left = self._right = 0.0
-        obs, _, info = self._observe(-1)
-        return obs, info
+        self.task.reset(self.np_random)
+        return self._observe()
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         a = self._check_action(action)
@@ -153,8 +344,11 @@ class EpuckEnv(gym.Env):
             self._left, self._right = left, right
             self.robot.set_wheel_speeds(left, right)
         self._sim.step(CONTROL_SUBSTEPS)
-        obs, reward, info = self._observe(a)
-        return obs, reward, False, False, info
+        obs, info = self._observe()
+        pose, distances = self._last_pose, info["distances"]
+        reward = self.task.reward(a, pose, distances)
+        terminated = bool(self.task.terminated(a, pose, distances))
+        return obs, reward, terminated, False, info
 
     def render(self) -> np.ndarray | None:
         """Top-down view (render_size × render_size × 3 uint8) of the room, robot and rays."""
@@ -178,8 +372,7 @@ class EpuckEnv(gym.Env):
         """The PyBullet client id this env owns."""
         return self._sim.client_id
 
-    @staticmethod
-    def _check_action(action: Any) -> int:
+    def _check_action(self, action: Any) -> int:
         if type(action) is int:  # fast path
             a = action
         elif isinstance(action, np.integer) or (
@@ -187,29 +380,27 @@ class EpuckEnv(gym.Env):
         ):
             a = int(action)
         else:
-            raise ValueError(f"action must be an integer in 0..{N_ACTIONS - 1}, got {action!r}")
-        if not 0 <= a < N_ACTIONS:
-            raise ValueError(f"action must be an integer in 0..{N_ACTIONS - 1}, got {action!r}")
+            raise ValueError(f"action must be an integer in 0..{self._n_actions - 1}, got {action!r}")
+        if not 0 <= a < self._n_actions:
+            raise ValueError(f"action must be an integer in 0..{self._n_actions - 1}, got {action!r}")
         return a
 
-    def _observe(self, action: int) -> tuple[np.ndarray, float, dict[str, Any]]:
+    def _observe(self) -> tuple[np.ndarray, dict[str, Any]]:
         # The hot path of step(): few numpy calls on 8 numbers (each costs about a microsecond).
         x, y, theta = self.robot.pose()
         start, end = self.robot.ray_endpoints(x, y, theta)
-        hits = self._sim.ray_test_batch(start, end)  # fractions, 1.0 where a ray hits nothing
-        reward = self.task.reward(action, min(hits) * self._ray_length)
-        fraction = np.array(hits)
+        fraction = np.array(self._sim.ray_test_batch(start, end))  # 1.0 where a ray hits nothing
         distances = fraction * self._ray_length
         proximity = np.subtract(1.0, fraction, dtype=np.float32)
         self._last_pose = (x, y, theta)
         self._last_fraction = fraction
         obs = self.robot.camera(x, y, theta) if self._camera else proximity.copy()
         info = {"proximity": proximity, "pose": np.array((x, y, theta)), "distances": distances}
-        return obs, reward, info
+        return obs, info
 
     def _render_topdown(self) -> np.ndarray:
         size = self.render_size
-        half = self.room.half_size + self.room.wall_thickness + 0.03  # metres shown around the centre
+        half = self.room.extent + 0.03  # metres shown around the centre
         if self._topdown_projection is None:
             # A far camera with a narrow field of view: nearly orthographic (TinyRenderer
             # does not take an orthographic matrix), so metres map linearly to pixels.
@@ -232,3 +423,8 @@ class EpuckEnv(gym.Env):
         )
         img[rows, cols] = colour[:, None, :].astype(np.uint8)
         return img
+
+
+def _given(**kwargs: Any) -> dict[str, Any]:
+    """The keyword arguments that are not None."""
+    return {k: v for k, v in kwargs.items() if v is not None}

@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 
+from epuck_gym.envs.core import BaseRobot, positive_float, positive_int
 from epuck_gym.pybullet import PyBullet
 
 # Real e-puck figures (metres, kilograms, radians).
@@ -34,10 +35,12 @@ CASTER_OFFSET = 0.025  # casters ahead of and behind the axle
 BASE_Z = WHEEL_RADIUS
 
 
-class Epuck:
-    """An e-puck in a :class:`~epuck_gym.pybullet.PyBullet` world.
+class Epuck(BaseRobot):
+    """The e-puck: real geometry and top speed, 8 proximity rays, a front camera.
 
-    :param sim: the client wrapper to build in.
+    The env builds it in its client; ``Epuck(sim)`` builds it at once in ``sim``.
+
+    :param sim: a client wrapper to build in now, or None to let the env build it.
     :param ray_length: proximity ray length from the body surface (m). Longer than the real
         4–7 cm infrared range so that the 10 cm penalty distance is visible.
     :param camera_width: camera image width (pixels).
@@ -48,20 +51,24 @@ class Epuck:
 
     def __init__(
         self,
-        sim: PyBullet,
+        sim: PyBullet | None = None,
         ray_length: float = 0.2,
         camera_width: int = 64,
         camera_height: int = 48,
         camera_fov: float = 56.0,
         motor_force: float = 0.05,
     ) -> None:
-        self.sim = sim
-        self.ray_length = float(ray_length)
-        self.camera_width = int(camera_width)
-        self.camera_height = int(camera_height)
-        self.camera_fov = float(camera_fov)
+        self.ray_length = positive_float("ray_length", ray_length)
+        self.camera_width = positive_int("camera_width", camera_width)
+        self.camera_height = positive_int("camera_height", camera_height)
+        self.camera_fov = positive_float("camera_fov", camera_fov)
+        if self.camera_fov >= 180.0:
+            raise ValueError(f"camera_fov must be below 180 degrees, got {camera_fov!r}")
         self.motor_force = float(motor_force)
+        self.radius = BODY_RADIUS
+        self.max_wheel_speed = MAX_WHEEL_SPEED
         self.sensor_angles = np.deg2rad(np.asarray(SENSOR_ANGLES_DEG))
+        self.n_rays = len(self.sensor_angles)
         self._wheel_joints = (0, 1)  # left, right
         self._forces = (self.motor_force, self.motor_force)
         # Rays start on the body surface (a ray starting inside a body does not hit it).
@@ -71,11 +78,11 @@ class Epuck:
         # PyBullet takes a vertical field of view.
         aspect = self.camera_width / self.camera_height
         vfov = math.degrees(2.0 * math.atan(math.tan(math.radians(0.5 * self.camera_fov)) / aspect))
-        self._projection = sim.perspective(vfov, aspect, 0.01, 3.0)
-        self.body_id = self._build()
+        self._projection = PyBullet.perspective(vfov, aspect, 0.01, 3.0)
+        if sim is not None:
+            self.build(sim)
 
-    def _build(self) -> int:
-        sim = self.sim
+    def _create_body(self, sim: PyBullet) -> int:
         body_z = BODY_CLEARANCE + 0.5 * BODY_HEIGHT - BASE_Z
         caster_z = CASTER_RADIUS - BASE_Z
         col = sim.create_collision_shape_array(

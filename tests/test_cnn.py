@@ -1,7 +1,10 @@
+from copy import deepcopy
+
 import numpy as np
 import pytest
+import torch as th
 from stable_baselines3.common.envs import FakeImageEnv
-from stable_baselines3.common.vec_env import VecTransposeImage
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize, VecTransposeImage
 
 from sb3_bdpi import BDPI
 from tests.conftest import TINY
@@ -10,7 +13,7 @@ KWARGS = {**TINY, "policy_kwargs": dict(net_arch=[8], features_extractor_kwargs=
 
 
 @pytest.mark.parametrize("channel_last", [True, False])
-def test_cnn_auto_wrapping(channel_last):
+def test_cnn_auto_wrapping(tmp_path, channel_last):
     env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=3, channel_first=not channel_last)
     model = BDPI("CnnPolicy", env, seed=0, **KWARGS)
     assert isinstance(model.get_env(), VecTransposeImage) == channel_last
@@ -18,6 +21,13 @@ def test_cnn_auto_wrapping(channel_last):
     obs = env.observation_space.sample()
     action, _ = model.predict(obs, deterministic=True)
     assert env.action_space.contains(int(action))
+    # SB3's test_cnn and test_channel_first_env: stochastic predicts on the env's own image
+    # layout, and the same prediction after save and load (without an env)
+    for _ in range(10):
+        assert env.action_space.contains(int(model.predict(obs, deterministic=False)[0]))
+    model.save(tmp_path / "cnn_model.zip")
+    loaded = BDPI.load(tmp_path / "cnn_model.zip")
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], action)
 
 
 def test_images_are_normalised_and_stored_as_uint8():
@@ -85,3 +95,73 @@ def test_policy_classes_as_import_strings():
     model = BDPI("CnnPolicy", env, seed=0, **{**TINY, "policy_kwargs": policy_kwargs})
     assert isinstance(model.policy.critic.features_extractor, PooledImageExtractor)
     assert isinstance(model.policy.critic.slots[0].activation, __import__("torch").nn.ReLU)
+
+
+def _params(module):
+    return deepcopy(list(module.parameters()))
+
+
+def _assert_all_equal(params, module):
+    for before, after in zip(params, module.parameters(), strict=True):
+        assert th.equal(before, after)
+
+
+def _assert_all_changed(params, module):
+    for before, after in zip(params, module.parameters(), strict=True):
+        assert not th.allclose(before, after)
+
+
+def test_training_step_fits_q_a_only():
+    """SB3's test_features_extractor_target_net for DQN: a gradient step changes the network
+    being fitted and leaves the one its target comes from alone; with a learning rate of 0,
+    nothing moves. For BDPI: Q^A of every critic, Q^B, and the critics' shared extractor."""
+    env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=1)
+    kwargs = {
+        **TINY,
+        "buffer_size": 100,
+        "learning_starts": 50,
+        "learning_rate": 1e-3,
+        "n_critic_iterations": 1,
+        "policy_kwargs": dict(net_arch=[8], features_extractor_kwargs=dict(features_dim=8)),
+    }
+    model = BDPI("CnnPolicy", env, seed=0, **kwargs).learn(10)  # 10 < learning_starts: no training yet
+    critic, actor = model.policy.critic, model.policy.actor
+    assert critic.features_extractor is not actor.features_extractor  # the actor has its own
+    a_slot = int(critic.a_slot)
+    slots = [_params(slot) for slot in critic.slots]
+    extractor, actor_params = _params(critic.features_extractor), _params(actor)
+
+    model.train(gradient_steps=1, batch_size=model.batch_size)
+    assert int(critic.a_slot) == 1 - a_slot  # swapped, then Q^A fitted
+    _assert_all_changed(slots[1 - a_slot], critic.slots[1 - a_slot])  # Q^A of this step
+    _assert_all_equal(slots[a_slot], critic.slots[a_slot])  # Q^B, the target's other half
+    _assert_all_changed(extractor, critic.features_extractor)  # trained through Q^A
+    _assert_all_changed(actor_params, actor)
+
+    slots = [_params(slot) for slot in critic.slots]
+    extractor, actor_params = _params(critic.features_extractor), _params(actor)
+    model.lr_schedule = model.actor_lr_schedule = lambda _: 0.0
+    model.train(gradient_steps=1, batch_size=model.batch_size)
+    assert int(critic.a_slot) == a_slot  # the roles still swap
+    for before, slot in zip(slots, critic.slots):
+        _assert_all_equal(before, slot)
+    _assert_all_equal(extractor, critic.features_extractor)
+    _assert_all_equal(actor_params, actor)
+
+
+@pytest.mark.parametrize("normalize_images", [True, False])
+def test_image_like_input(normalize_images):
+    """Image-shaped float observations (here normalised by VecNormalize) are refused by the
+    default image extractor unless normalize_images=False, which then trains on them."""
+    env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=1, channel_first=True)
+    vec_env = VecNormalize(DummyVecEnv([lambda: env]))
+    policy_kwargs = dict(
+        net_arch=[8], normalize_images=normalize_images, features_extractor_kwargs=dict(features_dim=16)
+    )
+    kwargs = {**TINY, "policy_kwargs": policy_kwargs, "seed": 1}
+    if normalize_images:
+        with pytest.raises(AssertionError):
+            BDPI("CnnPolicy", vec_env, **kwargs).learn(64)
+    else:
+        model = BDPI("CnnPolicy", vec_env, **kwargs).learn(64)
+        assert model._n_updates > 0 and model.replay_buffer.observations.dtype == np.float32

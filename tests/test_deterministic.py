@@ -32,3 +32,24 @@ def test_critics_start_different():
     w = model.policy.critic.slots[0].layers[0].weight
     assert not th.equal(w[0], w[1])
     assert not th.equal(model.policy.critic.slots[0].layers[0].weight, model.policy.critic.slots[1].layers[0].weight)
+
+
+def _train_then_act(seed):
+    """SB3's test_deterministic_training_common: train, then act stochastically on the model's env."""
+    model = BDPI("MlpPolicy", "CartPole-v1", seed=seed, **TINY).learn(200)
+    env = model.get_env()
+    obs = env.reset()
+    actions, rewards = [], []
+    for _ in range(100):
+        action, _ = model.predict(obs, deterministic=False)
+        obs, reward, _, _ = env.step(action)
+        actions.append(action)
+        rewards.append(reward)
+    return np.concatenate(actions), np.concatenate(rewards)
+
+
+def test_deterministic_training_and_acting():
+    (actions_a, rewards_a), (actions_b, rewards_b) = _train_then_act(0), _train_then_act(0)
+    np.testing.assert_array_equal(actions_a, actions_b)
+    np.testing.assert_array_equal(rewards_a, rewards_b)
+    assert 0 < actions_a.sum() < len(actions_a)  # stochastic actions: both actions occur

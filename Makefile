@@ -7,7 +7,7 @@ PY ?= python
 # while an unpinned torch may pull a multi-GB CUDA build.
 install:
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e ".[tests,zoo,docs]"
+	$(PY) -m pip install -q -e ".[tests,zoo,docs,cluster]"
 
 test: install
 	$(PY) -m pytest -q

@@ -7,7 +7,11 @@
     python benchmarks/sample_efficiency_report.py                # plot and table from the CSVs
 
 Each (algo, env, seed) is one job, ``train_one(job)``, run in its own process (at most
-``--jobs`` at once, ``--threads`` torch threads each). Every ``--eval-freq`` env steps the
+``--jobs`` at once, ``--threads`` torch threads each; with ``--cluster ADDRESS``, on the workers
+of a Dask cluster, see docs/scaling.md: ``--out`` and this script must then lie on a filesystem
+that the workers share at the same path). The processes are run by ``sb3_bdpi.experiments.grid``,
+which prints what is queued, running, done or failed, each with its log,
+``--out``/logs/NAME-BUDGET/train.log. Every ``--eval-freq`` env steps the
 deterministic policy is evaluated on a separate env for ``--eval-episodes`` episodes; every
 training episode (Monitor) is recorded with its env step. Per run, two CSVs go to ``--out``:
 ``sample_efficiency__ALGO__ENV__sSEED__eval.csv`` (one row per evaluation point) and
@@ -47,7 +51,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import multiprocessing as mp
 import os
 import platform
 import shlex
@@ -58,6 +61,8 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+
+from sb3_bdpi.experiments import grid
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = ROOT / "benchmarks" / "results"
@@ -522,7 +527,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="env steps between evaluations, same syntax as --steps",
     )
     p.add_argument("--eval-episodes", type=int, default=5)
-    p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--jobs", type=int, default=2, help="runs in parallel (here)")
+    p.add_argument("--cluster", default=None, metavar="ADDRESS", help="run on this Dask scheduler (docs/scaling.md)")
+    p.add_argument("--one", default=None, help=argparse.SUPPRESS)  # one job (JSON): what each grid process runs
     p.add_argument("--threads", type=int, default=1, help="torch threads per run")
     p.add_argument("--extend", action="store_true", help="continue checkpoints made with a smaller budget")
     p.add_argument("--finish", action="store_true", help="end the selected runs at their checkpoints (no training)")
@@ -583,8 +590,24 @@ def machine() -> str:
     )
 
 
-def run_jobs(jobs: list[dict], n_jobs: int, command: str, log: Path) -> None:
-    """Run the jobs in a pool of processes, each call logged in the invocations CSV."""
+def grid_job(job: dict) -> grid.Job:
+    """The grid job of a run: this script with ``--one``, logging to ``out``/logs/NAME-BUDGET."""
+    job = dict(job, out=str(Path(job["out"]).resolve()))  # the same on every worker of a cluster
+    folder = Path(job["out"]) / "logs" / f"{run_name(job['algo'], job['env'], job['seed'])}-{job['budget']}"
+    name = f"{job['algo']} {job['env']} s{job['seed']}"
+    return grid.Job(name, folder, [str(Path(__file__).resolve()), "--one", json.dumps(job)])
+
+
+def run_one(job: dict) -> None:
+    """``--one``: train one run in this process; exit with an error if another call has it."""
+    res = train_one(job)
+    if "skipped" in res:
+        sys.exit(f"skipped: {res['skipped']}")
+    print(f"done: {res['wall_s']:.0f} s, {res['episodes']} episodes", flush=True)
+
+
+def run_jobs(jobs: list[dict], n_jobs: int, command: str, log: Path, cluster: str | None = None) -> list[grid.Job]:
+    """Run the jobs as a grid (here or on ``cluster``), each call logged in the invocations CSV."""
     start = time.time()
     invocations = read_csv(log) if log.exists() else []
     row = dict(
@@ -596,27 +619,30 @@ def run_jobs(jobs: list[dict], n_jobs: int, command: str, log: Path) -> None:
         machine=machine(),
     )
     write_csv(log, INVOCATION_FIELDS, invocations + [row])
+    failed: list[grid.Job] = []
     if jobs:
-        with mp.get_context("spawn").Pool(n_jobs, maxtasksperchild=1) as pool:
-            for res in pool.imap_unordered(train_one, jobs):
-                run = f"{res['algo']} {res['env']} s{res['seed']}"
-                if "skipped" in res:
-                    print(f"skip {run}: {res['skipped']}", flush=True)
-                else:
-                    print(f"done {run}: {res['wall_s']:.0f} s, {res['episodes']} episodes", flush=True)
+        grid_jobs = [grid_job(job) for job in jobs]
+        for job in grid_jobs:  # make_jobs decides what is finished (the final CSVs), not the grid
+            (job.folder / "finished.json").unlink(missing_ok=True)
+        shared = [Path(jobs[0]["out"]).resolve(), Path(__file__).resolve().parent]  # the workers run this script
+        failed = grid.run(grid_jobs, parallel=n_jobs, cluster=cluster, shared=shared)
     row["wall_s"] = f"{time.time() - start:.0f}"
     # re-read: calls running at the same time each added their own row since
     invocations = [r for r in read_csv(log) if (r["started"], r["command"]) != (row["started"], row["command"])]
     write_csv(log, INVOCATION_FIELDS, invocations + [row])
+    return failed
 
 
 def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    if args.one is not None:
+        return run_one(json.loads(args.one))
     from sample_efficiency_report import write_report
 
-    args = parse_args(argv)
     command = "python benchmarks/sample_efficiency.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     args.out.mkdir(parents=True, exist_ok=True)
     jobs = make_jobs(args)
+    failed: list[grid.Job] = []
     if args.finish:
         for job in jobs:
             print(f"{job['algo']} {job['env']} s{job['seed']}: {finish_at_checkpoint(job)}")
@@ -624,12 +650,14 @@ def main(argv: list[str] | None = None) -> None:
         problems = [problem for job in jobs if (problem := Checkpoint(job).problem())]
         if problems:  # before any run starts: a run failing in the pool would stop the others
             sys.exit("cannot continue these runs:\n" + "\n".join(f"- {problem}" for problem in problems))
-        run_jobs(jobs, args.jobs, command, args.out / INVOCATIONS)
+        failed = run_jobs(jobs, args.jobs, command, args.out / INVOCATIONS, args.cluster)
     if args.out.resolve() == DEFAULT_OUT.resolve():  # the docs' report
         write_report(args.out, eval_episodes=args.eval_episodes)
     else:  # elsewhere: next to the CSVs, not over the docs' one
         png, md = args.out / "sample_efficiency.png", args.out / "sample_efficiency.md"
         write_report(args.out, png, md, eval_episodes=args.eval_episodes)
+    if failed:  # the report has the finished runs
+        sys.exit(f"{len(failed)} runs did not finish ({', '.join(job.name for job in failed)}); see their logs")
 
 
 if __name__ == "__main__":

@@ -2,7 +2,8 @@
 
 rl-zoo3 has no plugin mechanism: its commands read module-level dicts (``rl_zoo3.ALGOS``,
 ``HYPERPARAMS_SAMPLER``, ``HYPERPARAMS_CONVERTER``) when they run, so adding entries to
-them before calling the zoo's own code is enough. :func:`register` does that, once.
+them before calling the zoo's own code is enough. :func:`register` does that, once, and gives
+the zoo's ``-optimize --storage <database URL>`` heartbeats (:func:`heartbeat_storage`).
 """
 
 from __future__ import annotations
@@ -10,7 +11,11 @@ from __future__ import annotations
 import argparse
 import importlib.resources
 import importlib.util
+import inspect
 import os
+import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import TYPE_CHECKING, Any
 
 from torch import nn
@@ -30,6 +35,11 @@ ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
 
 ENV_PACKAGES = ("epuck_gym",)  # imported by the zoo (--gym-packages), never by sb3_bdpi
 
+# Seconds between the heartbeats of a trial running on a database storage (0: none); a trial
+# whose worker has been silent for 4 heartbeats is marked failed and queued again, once
+HEARTBEAT_ENV = "SB3_BDPI_OPTUNA_HEARTBEAT"
+HEARTBEAT_S = 30
+
 
 def register() -> None:
     """Make ``--algo bdpi`` known to rl-zoo3 (idempotent)."""
@@ -39,6 +49,7 @@ def register() -> None:
     ALGOS[ALGO] = BDPI
     HYPERPARAMS_SAMPLER[ALGO] = sample_bdpi_params
     HYPERPARAMS_CONVERTER[ALGO] = convert_bdpi_params
+    _use_heartbeat_storage()
 
 
 def use_advised_eval() -> None:
@@ -208,3 +219,82 @@ def convert_bdpi_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     if policy_kwargs:
         hyperparams["policy_kwargs"] = policy_kwargs
     return hyperparams
+
+
+def heartbeat_storage(url: str | None, interval: int | None = None) -> optuna.storages.RDBStorage | None:
+    """The Optuna storage for ``--storage url``, with heartbeats, where the zoo would open it without.
+
+    The zoo hands the URL to Optuna as a string, which opens a database storage without
+    heartbeats: a trial whose worker is killed stays RUNNING forever. With heartbeats every
+    running trial writes one every ``interval`` seconds; when a worker starts a trial, trials
+    silent for 4 intervals are marked FAIL and queued again (WAITING, same parameters) once.
+
+    :param url: an SQLAlchemy URL (``postgresql://user@host/db``, ``sqlite:///file.db``, ...)
+    :param interval: seconds between heartbeats (default: ``$SB3_BDPI_OPTUNA_HEARTBEAT`` or 30)
+    :return: None for no storage, a ``.log`` journal file (the zoo opens those itself) or interval 0
+    """
+    import optuna
+
+    if url is None or url.endswith(".log"):
+        return None
+    interval = int(os.environ.get(HEARTBEAT_ENV, HEARTBEAT_S)) if interval is None else interval
+    if interval <= 0:
+        return None
+    retry = (
+        getattr(optuna.storages, "RetryHeartbeatStaleTrialCallback", None) or optuna.storages.RetryFailedTrialCallback
+    )
+    # Optuna 4.9 renamed failed_trial_callback
+    parameters = inspect.signature(optuna.storages.RDBStorage).parameters
+    callback = (
+        "heartbeat_stale_trial_callback" if "heartbeat_stale_trial_callback" in parameters else "failed_trial_callback"
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        return optuna.storages.RDBStorage(
+            url, heartbeat_interval=interval, grace_period=4 * interval, **{callback: retry(max_retry=1)}
+        )
+
+
+def _use_heartbeat_storage() -> None:
+    """Make the zoo's ``-optimize`` open a database ``--storage`` with :func:`heartbeat_storage`.
+
+    The zoo builds its ``ExperimentManager`` by that name in ``rl_zoo3.train``; this puts a
+    subclass there whose optimization passes the storage object to ``optuna.create_study``
+    instead of the URL (the rest of the zoo's optimization, report included, is unchanged).
+    """
+    import rl_zoo3.train
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    if getattr(rl_zoo3.train.ExperimentManager, "heartbeats", False):
+        return
+
+    class HeartbeatExperimentManager(ExperimentManager):
+        heartbeats = True
+
+        def hyperparameters_optimization(self) -> None:
+            storage = heartbeat_storage(self.storage)
+            if storage is None:
+                return super().hyperparameters_optimization()
+            with _create_study_with(storage):
+                return super().hyperparameters_optimization()
+
+    rl_zoo3.train.ExperimentManager = HeartbeatExperimentManager  # type: ignore[misc]
+
+
+@contextmanager
+def _create_study_with(storage: optuna.storages.BaseStorage) -> Iterator[None]:
+    """While inside: ``optuna.create_study`` given a storage URL uses ``storage`` instead."""
+    import optuna
+
+    create_study = optuna.create_study
+
+    def create_study_on_storage(*args: Any, **kwargs: Any) -> optuna.Study:
+        if isinstance(kwargs.get("storage"), str):
+            kwargs["storage"] = storage
+        return create_study(*args, **kwargs)
+
+    optuna.create_study = create_study_on_storage  # type: ignore[assignment]
+    try:
+        yield
+    finally:
+        optuna.create_study = create_study  # type: ignore[assignment]

@@ -39,41 +39,43 @@ def test_quick_profile_runs_all_five_settings_and_resumes(tmp_path):
     assert (report_md.parent / "results.png").stat().st_size > 10_000  # the figure travels with the report
 
 
-def test_runs_start_when_what_they_need_has_finished(tmp_path, monkeypatch):
+def test_runs_start_when_what_they_need_has_finished(tmp_path):
     """Advised camera runs wait for their own seed's source only; the rest fill free slots."""
     import threading
     import time
 
-    from sb3_bdpi.experiments import paper
+    from sb3_bdpi.experiments import grid, paper
 
     events, lock = [], threading.Lock()
 
-    def fake_execute(run, command):
+    def fake_execute(job, stop):
         with lock:
-            events.append(("start", run.setting.name, run.seed))
-        time.sleep(0.05 if run.setting.name != "proximity" or run.seed != 1 else 0.3)  # seed 1's source is slow
-        run.folder.mkdir(parents=True, exist_ok=True)
-        (run.folder / "finished.json").write_text("{}")
+            events.append(("start", job.name))
+        time.sleep(0.05 if job.name != "proximity seed 1" else 0.3)  # seed 1's source is slow
+        job.folder.mkdir(parents=True, exist_ok=True)
+        (job.folder / "finished.json").write_text("{}")
         with lock:
-            events.append(("end", run.setting.name, run.seed))
+            events.append(("end", job.name))
         return 0.0
 
-    monkeypatch.setattr(paper, "execute", fake_execute)
     sources = {seed: paper.Run(paper.SETTINGS[0], seed, tmp_path) for seed in range(2)}
     runs = list(sources.values()) + [
         paper.Run(setting, seed, tmp_path, needs=(sources[seed],) if setting.advised else ())
         for setting in paper.SETTINGS[1:]
         for seed in range(2)
     ]
-    paper.run_all(runs, {id(r): [] for r in runs}, jobs=2)
+    jobs: dict = {}
+    for run in runs:
+        jobs[id(run)] = paper.job(run, [], jobs)
+    assert grid.run(list(jobs.values()), parallel=2, execute=fake_execute) == []
     order = {event: i for i, event in enumerate(events)}
     assert len(events) == 2 * len(runs)
-    for r in runs:
-        for need in r.needs:
-            assert order[("start", r.setting.name, r.seed)] > order[("end", need.setting.name, need.seed)]
+    for job in jobs.values():
+        for need in job.needs:
+            assert order[("start", job.name)] > order[("end", need.name)]
     # Seed 0's advised runs did not wait for seed 1's slow source
-    assert order[("start", "camera_acting", 0)] < order[("end", "proximity", 1)]
+    assert order[("start", "camera_acting seed 0")] < order[("end", "proximity seed 1")]
     # A second call finds everything finished and runs nothing
     events.clear()
-    paper.run_all(runs, {id(r): [] for r in runs}, jobs=2)
+    grid.run(list(jobs.values()), parallel=2, execute=fake_execute)
     assert events == []

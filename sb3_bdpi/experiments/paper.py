@@ -2,14 +2,17 @@
 
     python -m sb3_bdpi.experiments.paper --seeds 3 --out results/paper     # the full run
     python -m sb3_bdpi.experiments.paper --quick --out results/quick       # minutes
+    python -m sb3_bdpi.experiments.paper --seeds 10 --out /shared/paper --cluster tcp://scheduler:8786
 
 Settings (Plisnier et al. 2019, "Results"): (i) proximity, no transfer, whose best model
 becomes the source of the same seed's camera runs; (ii) camera, no transfer; (iii) camera,
 transfer at acting time (tl 0); (iv) camera, at learning time only (tl 0.03); (v) camera, both
 (tl 0.01). Every run is a zoo training run (``python -m sb3_bdpi.train``) with the shipped
-configurations; up to ``--jobs`` run in parallel; finished runs are skipped, so an interrupted
-experiment resumes where it stopped. The zoo's evaluation (``eval/mean_reward``,
-``evaluations.npz``) is the camera policy alone, i.e. its deployment return.
+configurations; up to ``--jobs`` run in parallel, or, with ``--cluster ADDRESS``, on the workers
+of a Dask distributed cluster (``sb3_bdpi.experiments.grid``; OUT must then be on a filesystem
+the workers share). Each camera run waits only for its own seed's source. Finished runs are
+skipped, so an interrupted experiment resumes where it stopped. The zoo's evaluation
+(``eval/mean_reward``, ``evaluations.npz``) is the camera policy alone, i.e. its deployment return.
 
 CPU profile (the default): the camera renders 16x12 frames whose pixels are the policy's
 features (an MLP per critic), instead of 64x48 frames through NatureCNN, which at the paper's
@@ -20,16 +23,14 @@ features (an MLP per critic), instead of 64x48 frames through NatureCNN, which a
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
-import shutil
-import subprocess
 import sys
 import time
-from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
+
+from sb3_bdpi.experiments import grid
 
 PROXIMITY, CAMERA = "EpuckProximity-v0", "EpuckCamera-v0"
 # The experiment's budget (the paper states none): 30 proximity and 20 camera episodes per run,
@@ -91,6 +92,7 @@ class Run:
 
 
 def zoo_command(run: Run, steps: int, eval_freq: int, eval_episodes: int, quick: bool, cnn: bool) -> list[str]:
+    """The run's zoo command, after the Python interpreter (``-m sb3_bdpi.train ...``)."""
     params: list[str] = []
     env_kwargs = ["max_episode_steps:100"] if quick else []
     if run.setting.env == CAMERA and not cnn:
@@ -102,7 +104,6 @@ def zoo_command(run: Run, steps: int, eval_freq: int, eval_episodes: int, quick:
         source = Run(SETTINGS[0], run.seed, run.root).log_dir / "best_model.zip"
         params.append(f"advisor:{str(source)!r}")
     command = [
-        sys.executable,
         "-m",
         "sb3_bdpi.train",
         "--algo",
@@ -133,41 +134,10 @@ def zoo_command(run: Run, steps: int, eval_freq: int, eval_episodes: int, quick:
     return command + ["-params", *params] if params else command
 
 
-def execute(run: Run, command: list[str]) -> float:
-    """Run one zoo training; a run found unfinished is started again from scratch."""
-    if run.folder.exists():
-        shutil.rmtree(run.folder)
-    run.folder.mkdir(parents=True)
-    start = time.perf_counter()
-    with open(run.folder / "train.log", "w") as log:
-        result = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, check=False)
-    if result.returncode != 0:
-        raise RuntimeError(f"{run.setting.name} seed {run.seed} failed; see {run.folder / 'train.log'}")
-    wall = time.perf_counter() - start
-    (run.folder / "finished.json").write_text(json.dumps({"command": command, "wall_s": wall}, indent=1))
-    return wall
-
-
-def run_all(runs: list[Run], commands: dict[int, list[str]], jobs: int) -> None:
-    """Run what is not finished, up to ``jobs`` at a time, in the order given, each as soon as
-    the runs it needs have finished (so camera runs start while the last sources still train)."""
-    pending = [r for r in runs if not r.finished]
-    for r in runs:
-        if r.finished:
-            print(f"skip   {r.setting.name:<16} seed {r.seed} (finished)", flush=True)
-    running: dict = {}
-    with ThreadPoolExecutor(max_workers=jobs) as pool:  # each run is its own process
-        while pending or running:
-            ready = [r for r in pending if all(need.finished for need in r.needs)]
-            for r in ready[: jobs - len(running)]:
-                pending.remove(r)
-                running[pool.submit(execute, r, commands[id(r)])] = r
-            if not running:
-                raise RuntimeError(f"{len(pending)} runs need runs that are not scheduled")
-            done, _ = wait(running, return_when=FIRST_COMPLETED)
-            for future in done:
-                r = running.pop(future)
-                print(f"done   {r.setting.name:<16} seed {r.seed} in {future.result():.0f} s", flush=True)
+def job(run: Run, command: list[str], jobs: dict[int, grid.Job]) -> grid.Job:
+    """The grid job of a run (``jobs`` holds those of the runs it needs, by ``id``)."""
+    name = f"{run.setting.name} seed {run.seed}"
+    return grid.Job(name, run.folder, command, needs=tuple(jobs[id(need)] for need in run.needs))
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -180,7 +150,14 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--eval-freq", type=int, default=EVAL_FREQ, help="deployment evaluation every N steps")
     parser.add_argument("--eval-episodes", type=int, default=3)
-    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="runs in parallel")
+    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="runs in parallel (here)")
+    parser.add_argument(
+        "--cluster",
+        default=None,
+        metavar="ADDRESS",
+        help="run on the Dask cluster whose scheduler is at ADDRESS (tcp://host:8786, or a scheduler file); "
+        "OUT must be on a filesystem that the workers share at the same path",
+    )
     parser.add_argument("--quick", action="store_true", help="tiny budgets and settings, one seed: for CI")
     parser.add_argument("--cnn", action="store_true", help="64x48 camera and NatureCNN (the paper's kind; slow)")
     parser.add_argument("--results-md", type=Path, default=None, help="where to write the report (default OUT)")
@@ -196,7 +173,8 @@ def main(argv: list[str] | None = None) -> None:
     from sb3_bdpi.experiments import report  # matplotlib is only needed here
 
     start = time.perf_counter()
-    runs, commands = [], {}
+    args.out = args.out.absolute()  # the same path on every worker of a cluster
+    runs, jobs = [], {}
     sources = {seed: Run(SETTINGS[0], seed, args.out) for seed in range(args.seeds)}
     for setting in SETTINGS:  # the sources first, then the camera runs
         steps = args.source_steps if setting.env == PROXIMITY else args.steps
@@ -205,9 +183,16 @@ def main(argv: list[str] | None = None) -> None:
                 run = sources[seed]
             else:
                 run = Run(setting, seed, args.out, needs=(sources[seed],) if setting.advised else ())
-            commands[id(run)] = zoo_command(run, steps, args.eval_freq, args.eval_episodes, args.quick, args.cnn)
+            command = zoo_command(run, steps, args.eval_freq, args.eval_episodes, args.quick, args.cnn)
+            jobs[id(run)] = job(run, command, jobs)
             runs.append(run)
-    run_all(runs, commands, args.jobs)
+    try:
+        failed = grid.run(list(jobs.values()), parallel=args.jobs, cluster=args.cluster, shared=args.out)
+    except KeyboardInterrupt:
+        sys.exit("interrupted: the runs started are stopped; run the same command again to resume")
+    if failed:
+        names = ", ".join(j.name for j in failed)
+        sys.exit(f"{len(failed)} of {len(runs)} runs did not finish ({names}); run the same command again to resume")
     wall = time.perf_counter() - start
     machine = f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
     command = "python -m sb3_bdpi.experiments.paper " + " ".join(argv if argv is not None else sys.argv[1:])

@@ -1,99 +1,68 @@
 """Training throughput of BDPI (env steps/s), next to baselines measured in the same run.
 
-    python benchmarks/bench_bdpi.py                 # CartPole defaults and ECML LunarLander settings
-    python benchmarks/bench_bdpi.py --steps 100 --rounds 5 --settings cartpole
+    python benchmarks/bench_bdpi.py                      # everything below, both settings
+    python benchmarks/bench_bdpi.py --parts turns --settings cartpole --steps 100 --rounds 5
 
-For each setting it prints env steps/s of ``model.learn`` (after the warm-up, with one
-training epoch per env step) for:
+Three parts, each printing its figures and the baseline it is compared with:
 
-- ``fused``: sb3_bdpi's BDPI as it trains by default: the critic ensemble and the actor fitted
-  by the C++ kernels of ``sb3_bdpi.bdpi.native`` (one pass per chunk of samples, Adam in place);
-- ``fused, joint``: the same with ``actor_update="joint"`` (the actor fitted once towards all
-  critics' targets instead of critic after critic, the paper's rule; BDPI's only actor update
-  before ``actor_update`` existed);
-- ``batched``: the same update as tensor operations (``SB3_BDPI_NATIVE=0``, and the default
-  of earlier releases): the critic ensemble as one batched tensor computation, with the
-  hand-written gradients of ``sb3_bdpi.bdpi.regression`` and the lean Adam step of
-  ``sb3_bdpi.bdpi.optim``;
-- ``autograd``: the same batched update in plain PyTorch: gradients from autograd,
-  ``optimizer.step()``;
-- ``naive loop``: the same update written the straightforward way, kept here as the baseline:
-  the critics as separate networks trained one at a time in a Python loop (the reference
-  implementation's structure), the actor fitted as in ``autograd``;
-- ``naive critics``: the critics looped as in ``naive loop``, the actor fitted as in
-  ``batched`` (the baseline of earlier releases of this benchmark, for comparison);
+``turns``: env steps/s of ``model.learn`` after the warm-up, for each implementation, taking
+turns (``--rounds`` rounds of ``--steps`` env steps each; the median round is printed), so that
+the ratios stay fair on a machine whose speed drifts:
+
+- ``native``: BDPI as it trains by default (``backend="auto"``: the C++ kernels of
+  ``sb3_bdpi.bdpi.native``; the joint actor update);
+- ``native, sequential``: the same with ``actor_update="sequential"`` (the papers' rule);
+- ``pytorch``: the PyTorch reference (``backend="pytorch"``: autograd, ``optimizer.step()``);
+- ``naive loop``: the update written the straightforward way: the critics as separate
+  networks trained one at a time in a Python loop (the reference implementation's structure),
+  the actor as in ``pytorch``;
 - ``SB3 DQN``: DQN with one gradient step per env step (train_freq=1, gradient_steps=1).
 
-The variants take turns: ``--rounds`` rounds, each timing every variant for ``--steps`` env
-steps (the naive loop for a fifth of them), and the median round of each variant is printed.
-On a shared machine whose speed drifts, this keeps the ratios fair.
+``run``: one whole run of BDPI with default settings from step 0 (CartPole: 10,000 env steps;
+ECML LunarLander: 3,000), env steps/s over its first and last thousand steps, and SB3 DQN's
+whole run of the same length. Targets: the last thousand within 1.3x of the first.
+
+``side``: one default run alone, then two at once (separate processes, as a user running two
+seeds would), each for ``--side-steps`` env steps. Target: each of the two at >= 0.5x the rate
+of the one alone. Nothing is set for them: sb3_bdpi makes idle OpenMP threads sleep
+(``OMP_WAIT_POLICY=PASSIVE``, set when ``sb3_bdpi`` is imported before torch).
 """
 
-from __future__ import annotations
+# isort: off
+import sb3_bdpi  # noqa: F401  (first: it makes idle OpenMP threads sleep, which must be set before torch loads)
 
+# isort: on
 import argparse
-import contextlib
-import copy
-import os
+import json
 import platform
 import statistics
+import subprocess
+import sys
 import time
 import warnings
 
 import torch as th
 from stable_baselines3 import DQN
+from stable_baselines3.common.callbacks import BaseCallback
 from torch import nn
 from torch.nn import functional as F
 
 from sb3_bdpi import BDPI
-from sb3_bdpi.bdpi import bdpi as bdpi_module
-from sb3_bdpi.bdpi import regression
 from sb3_bdpi.bdpi.targets import critic_target
 
 SETTINGS = {
     # BDPI's defaults are the seed paper's proximity settings
-    "cartpole": dict(env="CartPole-v1", kwargs={}),
+    "cartpole": dict(env="CartPole-v1", kwargs={}, run_steps=10_000),
     # ECML 2019 LunarLander: 16 critics, N_t 4, 20 epochs, hidden 256
-    "lunarlander": dict(env="LunarLander-v3", kwargs=dict(n_critic_iterations=4, policy_kwargs=dict(net_arch=[256]))),
+    "lunarlander": dict(
+        env="LunarLander-v3", kwargs=dict(n_critic_iterations=4, policy_kwargs=dict(net_arch=[256])), run_steps=3_000
+    ),
 }
 
 
-@contextlib.contextmanager
-def without_native():
-    """Fits as tensor operations, as with SB3_BDPI_NATIVE=0 (read at every fit)."""
-    saved = os.environ.get("SB3_BDPI_NATIVE")
-    os.environ["SB3_BDPI_NATIVE"] = "0"
-    try:
-        yield
-    finally:
-        if saved is None:
-            del os.environ["SB3_BDPI_NATIVE"]
-        else:
-            os.environ["SB3_BDPI_NATIVE"] = saved
-
-
-class BatchedBDPI(BDPI):
-    """sb3_bdpi's update as tensor operations: hand-written gradients, the lean Adam step."""
-
-    def train(self, gradient_steps: int, batch_size: int = 256) -> None:
-        with without_native():
-            super().train(gradient_steps, batch_size)
-
-
-class AutogradBDPI(BatchedBDPI):
-    """The same batched update in plain PyTorch: gradients by autograd, ``optimizer.step()``."""
-
-    def train(self, gradient_steps: int, batch_size: int = 256) -> None:
-        hand_written, regression._ACTIVATIONS = regression._ACTIVATIONS, {}
-        lean_step, bdpi_module.step_function = bdpi_module.step_function, lambda optimizer: optimizer.step
-        try:
-            super().train(gradient_steps, batch_size)
-        finally:
-            regression._ACTIVATIONS, bdpi_module.step_function = hand_written, lean_step
-
-
-class NaiveCriticsBDPI(BatchedBDPI):
-    """The same critic update, one small network at a time: 2 N_c modules and optimizers."""
+class NaiveLoopBDPI(BDPI):
+    """The same update, the critics one small network at a time: 2 N_c modules and optimizers,
+    trained in a Python loop; the actor fitted by the PyTorch reference."""
 
     def _setup_model(self) -> None:
         super()._setup_model()
@@ -109,45 +78,57 @@ class NaiveCriticsBDPI(BatchedBDPI):
                     linear.bias.data.copy_(layer.bias.data[i, :, 0])
                     layers.append(linear)
                     if j < len(slot.layers) - 1:
-                        layers.append(copy.deepcopy(slot.activation))
+                        layers.append(nn.Tanh())
                 net = nn.Sequential(*layers)
                 pair.append((net, th.optim.Adam(net.parameters(), lr=self.lr_schedule(1))))
             self.naive_q.append(pair)
         self.naive_a_slot = 0
 
-    def _train_critics(self, obs, next_obs, actions, rewards, dones):
-        features = self.policy.critic_features(obs, preprocessed=True)
-        next_features = self.policy.critic_features(next_obs, preprocessed=True)
-        q_a_all = []
-        for i in range(self.n_critics):
-            a_slot = self.naive_a_slot
-            for _ in range(self.n_critic_iterations):
-                a_slot = 1 - a_slot  # swap Q^A and Q^B of critic i
-                (q_a_net, opt), (q_b_net, _) = self.naive_q[i][a_slot], self.naive_q[i][1 - a_slot]
+    def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+        fits = self._choose_fits()
+        for _ in range(gradient_steps):
+            batch = self.replay_buffer.sample(self.n_critics * batch_size)
+            shape = (self.n_critics, batch_size, -1)
+            s, s_next = self.policy.preprocess(batch.observations), self.policy.preprocess(batch.next_observations)
+            a, r, done = batch.actions.long().view(shape), batch.rewards.view(shape), batch.dones.view(shape)
+            features, next_features = self.policy.critic_features(s, True), self.policy.critic_features(s_next, True)
+            q_a_all = []
+            for i in range(self.n_critics):
+                a_slot = self.naive_a_slot
+                for _ in range(self.n_critic_iterations):
+                    a_slot = 1 - a_slot  # swap Q^A and Q^B of critic i
+                    (q_a_net, opt), (q_b_net, _) = self.naive_q[i][a_slot], self.naive_q[i][1 - a_slot]
+                    with th.no_grad():
+                        q_next = th.stack([q_a_net(next_features[i]), q_b_net(next_features[i])])[:, None]
+                        target = critic_target(
+                            q_a_net(features[i])[None], q_next, a[i : i + 1], r[i : i + 1], done[i : i + 1],
+                            self.gamma, self.critic_alpha,
+                        )[0]  # fmt: skip
+                    for _ in range(self.critic_epochs):
+                        loss = F.mse_loss(q_a_net(features[i]), target)
+                        opt.zero_grad(set_to_none=True)
+                        loss.backward()
+                        opt.step()
                 with th.no_grad():
-                    q_next = th.stack([q_a_net(next_features[i]), q_b_net(next_features[i])])[:, None]
-                    target = critic_target(
-                        q_a_net(features[i])[None],
-                        q_next,
-                        actions[i : i + 1],
-                        rewards[i : i + 1],
-                        dones[i : i + 1],
-                        self.gamma,
-                        self.critic_alpha,
-                    )[0]
-                for _ in range(self.critic_epochs):
-                    loss = F.mse_loss(q_a_net(features[i]), target)
-                    opt.zero_grad(set_to_none=True)
-                    loss.backward()
-                    opt.step()
-            with th.no_grad():
-                q_a_all.append(q_a_net(features[i]))
-        self.naive_a_slot = (self.naive_a_slot + self.n_critic_iterations) % 2
-        return loss.item(), th.stack(q_a_all)
+                    q_a_all.append(q_a_net(features[i]))
+            self.naive_a_slot = (self.naive_a_slot + self.n_critic_iterations) % 2
+            q_a = th.stack(q_a_all)
+            fits.fit_actor(s, q_a, batch.advice.view(q_a.shape), self.actor_lambda, 0.0, self.actor_epochs, 1)
 
 
-class NaiveLoopBDPI(NaiveCriticsBDPI, AutogradBDPI):
-    """The naive baseline: critics one at a time, the actor fitted in plain PyTorch."""
+class StepClock(BaseCallback):
+    """The wall-clock time at every env step of a run."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.times: list[float] = []
+
+    def _on_training_start(self) -> None:
+        self.times.append(time.perf_counter())
+
+    def _on_step(self) -> bool:
+        self.times.append(time.perf_counter())
+        return True
 
 
 def steps_per_second(model, steps: int) -> float:
@@ -156,43 +137,94 @@ def steps_per_second(model, steps: int) -> float:
     return steps / (time.perf_counter() - start)
 
 
+def whole_run(model, steps: int) -> tuple[float, float, float]:
+    """Env steps/s over the whole run, its first thousand steps and its last thousand."""
+    clock = StepClock()
+    model.learn(steps, callback=clock)
+    t = clock.times
+    return steps / (t[-1] - t[0]), 1000 / (t[1000] - t[0]), 1000 / (t[-1] - t[-1001])
+
+
+def turns(name: str, setting: dict, steps: int, n_rounds: int) -> None:
+    env, kw = setting["env"], setting["kwargs"]
+    models = {
+        "native": BDPI("MlpPolicy", env, seed=0, **kw),
+        "native, sequential": BDPI("MlpPolicy", env, seed=0, actor_update="sequential", **kw),
+        "pytorch": BDPI("MlpPolicy", env, seed=0, backend="pytorch", **kw),
+        "naive loop": NaiveLoopBDPI("MlpPolicy", env, seed=0, backend="pytorch", **kw),
+        "SB3 DQN": DQN("MlpPolicy", env, seed=0, learning_starts=256, train_freq=1, gradient_steps=1),
+    }
+    for model in models.values():
+        model.learn(model.learning_starts + 10)  # warm-up: fill the buffer past learning_starts
+    rounds: dict[str, list[float]] = {variant: [] for variant in models}
+    for _ in range(n_rounds):
+        for variant, model in models.items():
+            n = max(10, steps // 5) if variant in ("naive loop", "pytorch") else steps
+            rounds[variant].append(steps_per_second(model, n))
+    results = {variant: statistics.median(rates) for variant, rates in rounds.items()}
+    print(f"{'setting':<13}{'variant':<20}{'env steps/s':>12}{'vs naive':>10}{'rounds':>14}")
+    for variant, rate in results.items():
+        spread = f"{min(rounds[variant]):.1f}-{max(rounds[variant]):.1f}"
+        print(f"{name:<13}{variant:<20}{rate:>12.1f}{rate / results['naive loop']:>10.2f}{spread:>14}", flush=True)
+    print(f"{name:<13}{'native/pytorch':<20}{results['native'] / results['pytorch']:>12.2f}x")
+
+
+def run(name: str, setting: dict) -> None:
+    env, kw, steps = setting["env"], setting["kwargs"], setting["run_steps"]
+    rate, first, last = whole_run(BDPI("MlpPolicy", env, seed=0, **kw), steps)
+    print(
+        f"{name:<13}run of {steps} steps: BDPI {rate:.1f} env steps/s (first 1000: {first:.1f}, last 1000: "
+        f"{last:.1f}, first/last {first / last:.2f}; target <= 1.3)",
+        flush=True,
+    )
+    dqn_rate, dqn_first, dqn_last = whole_run(DQN("MlpPolicy", env, seed=0, train_freq=1, gradient_steps=1), steps)
+    print(f"{name:<13}run of {steps} steps: SB3 DQN {dqn_rate:.1f} (first 1000: {dqn_first:.1f}, last: {dqn_last:.1f})")
+
+
+def side_by_side(name: str, steps: int) -> None:
+    command = [sys.executable, __file__, "--one-run", name, "--side-steps", str(steps)]
+
+    def rates(n: int) -> list[float]:
+        processes = [subprocess.Popen(command, stdout=subprocess.PIPE, text=True) for _ in range(n)]
+        return [json.loads(p.communicate()[0].strip().splitlines()[-1])["rate"] for p in processes]
+
+    (alone,) = rates(1)
+    both = rates(2)
+    ratios = ", ".join(f"{rate:.1f} ({rate / alone:.2f}x)" for rate in both)
+    print(f"{name:<13}side by side, {steps} steps: alone {alone:.1f} env steps/s; two at once {ratios}; target >= 0.5x")
+
+
+def one_run(name: str, steps: int) -> None:
+    setting = SETTINGS[name]
+    model = BDPI("MlpPolicy", setting["env"], seed=0, **setting["kwargs"])
+    model.learn(model.learning_starts + 10)
+    print(json.dumps({"rate": steps_per_second(model, steps)}))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=100, help="timed env steps per variant and round")
-    parser.add_argument("--rounds", type=int, default=3, help="rounds of turns over the variants")
+    parser.add_argument("--parts", nargs="+", default=["turns", "run", "side"], choices=["turns", "run", "side"])
     parser.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=list(SETTINGS))
+    parser.add_argument("--steps", type=int, default=100, help="timed env steps per variant and round (turns)")
+    parser.add_argument("--rounds", type=int, default=3, help="rounds of turns over the variants")
+    parser.add_argument("--side-steps", type=int, default=1000, help="timed env steps of each side-by-side run")
+    parser.add_argument("--one-run", choices=list(SETTINGS), help=argparse.SUPPRESS)  # a side-by-side process
     args = parser.parse_args()
     warnings.filterwarnings("ignore")
+    if args.one_run:
+        one_run(args.one_run, args.side_steps)
+        return
     print(
         f"machine: {platform.processor() or platform.machine()}, {th.get_num_threads()} torch threads, "
         f"torch {th.__version__}, python {platform.python_version()}"
     )
-    print(f"{'setting':<13}{'variant':<14}{'env steps/s':>12}{'vs naive':>10}{'rounds':>14}")
     for name in args.settings:
-        env, kw = SETTINGS[name]["env"], SETTINGS[name]["kwargs"]
-        models = {
-            "fused": BDPI("MlpPolicy", env, seed=0, **kw),
-            "fused, joint": BDPI("MlpPolicy", env, seed=0, actor_update="joint", **kw),
-            "batched": BatchedBDPI("MlpPolicy", env, seed=0, **kw),
-            "autograd": AutogradBDPI("MlpPolicy", env, seed=0, **kw),
-            "naive loop": NaiveLoopBDPI("MlpPolicy", env, seed=0, **kw),
-            "naive critics": NaiveCriticsBDPI("MlpPolicy", env, seed=0, **kw),
-            "SB3 DQN": DQN("MlpPolicy", env, seed=0, learning_starts=256, train_freq=1, gradient_steps=1),
-        }
-        for model in models.values():
-            model.learn(model.learning_starts + 10)  # warm-up: fill the buffer past learning_starts
-        rounds: dict[str, list[float]] = {variant: [] for variant in models}
-        for _ in range(args.rounds):
-            for variant, model in models.items():
-                steps = max(10, args.steps // 5) if variant.startswith("naive") else args.steps
-                rounds[variant].append(steps_per_second(model, steps))
-        results = {variant: statistics.median(rates) for variant, rates in rounds.items()}
-        for variant, rate in results.items():
-            spread = f"{min(rounds[variant]):.1f}-{max(rounds[variant]):.1f}"
-            print(f"{name:<13}{variant:<14}{rate:>12.1f}{rate / results['naive loop']:>10.2f}{spread:>14}", flush=True)
-        for variant, short in (("naive loop", "naive"), ("naive critics", "n.crit"), ("batched", "batched")):
-            print(f"{name:<13}{'fused/' + short:<14}{results['fused'] / results[variant]:>12.2f}x")
-        print(f"{name:<13}{'batched/naive':<14}{results['batched'] / results['naive loop']:>12.2f}x")
+        if "turns" in args.parts:
+            turns(name, SETTINGS[name], args.steps, args.rounds)
+        if "run" in args.parts:
+            run(name, SETTINGS[name])
+        if "side" in args.parts:
+            side_by_side(name, args.side_steps)
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ Prints, per thread count, in the same run:
 - the ceiling: a large float32 matrix product (``torch.mm``, 2048 x 2048), GFLOP/s;
 - one critic epoch of BDPI at the ECML LunarLander settings (16 members, minibatches of 256,
   8 -> 256 -> 4, tanh), fitted by the fused C++ kernel (``sb3_bdpi.bdpi.native``) and by the
-  tensor-operation path it replaces, in ms per epoch (best of ``--repeats`` fits of 20 epochs),
+  PyTorch reference (``backend="pytorch"``), in ms per epoch (best of ``--repeats`` fits of 20 epochs),
   and as matrix-product-equivalent GFLOP/s: 2 x the multiply-adds of the forward (8 + 4 per
   sample and hidden unit) and backward (4 + 4 + 8) passes, tanh and Adam not counted;
 - what that epoch time means for BDPI: N_t x 20 = 80 critic epochs per env step.
@@ -26,8 +26,7 @@ from torch import nn
 
 from sb3_bdpi.bdpi import native
 from sb3_bdpi.bdpi.ensemble import EnsembleMLP
-from sb3_bdpi.bdpi.optim import step_function
-from sb3_bdpi.bdpi.regression import EnsembleRegression
+from sb3_bdpi.bdpi.fits import critic_loss
 
 MEMBERS, BATCH, N_IN, HIDDEN, N_OUT, EPOCHS = 16, 256, 8, 256, 4, 20
 MULTIPLY_ADDS = (N_IN + N_OUT) + (N_OUT + N_OUT + N_IN)  # per sample and hidden unit, forward + backward
@@ -50,7 +49,7 @@ def matmul_gflops(repeats: int) -> float:
 
 
 def critic_fits(repeats: int) -> dict[str, float]:
-    """Seconds per critic epoch, fused kernel and tensor operations."""
+    """Seconds per critic epoch, fused kernel and the PyTorch reference (autograd, Adam's step)."""
     th.manual_seed(0)
     mlp = EnsembleMLP(MEMBERS, N_IN, N_OUT, [HIDDEN], nn.Tanh)
     optimizer = th.optim.Adam(mlp.parameters(), lr=1e-4, fused=True)
@@ -58,18 +57,18 @@ def critic_fits(repeats: int) -> dict[str, float]:
         p.grad = th.zeros_like(p)
     optimizer.step()  # the fused kernel steps Adam on its existing state
     x, target = th.randn(MEMBERS, BATCH, N_IN), th.randn(MEMBERS, BATCH, N_OUT)
-    regression = EnsembleRegression(mlp.params, mlp.activation, target.transpose(1, 2).contiguous())
-    step = step_function(optimizer)
 
     def fused() -> None:
         assert native.fit_ensemble(mlp.params, mlp.activation, x, target, optimizer, EPOCHS) is not None
 
-    def tensor_ops() -> None:
+    def reference() -> None:
         for _ in range(EPOCHS):
-            regression.gradients(x.transpose(1, 2), with_loss=False)
-            step()
+            loss = critic_loss(mlp(x), target)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
 
-    results = {"tensor ops": best_seconds(tensor_ops, repeats) / EPOCHS}
+    results = {"pytorch": best_seconds(reference, repeats) / EPOCHS}
     if native.library() is not None:
         results["fused"] = best_seconds(fused, repeats) / EPOCHS
     return results

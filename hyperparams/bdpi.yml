@@ -45,10 +45,10 @@ EpuckCamera-v0:
 # 25,000 steps on average 454 over seeds; with a constant 1e-4, two of the same seeds drifted
 # down to 159 and 289 by 50,000 (average 353 from 25,000 on). Keep the best model anyway (the
 # zoo's --eval-freq does): one seed still plateaus at ~400-450.
-# actor_update joint (all critics' CPI targets from the same actor, fitted together once), not
-# the paper's sequential default: with these settings, on the same 3 seeds x 50,000 steps, the
-# sequential update's evaluations from 25,000 steps on average 407 against 454 (see the
-# sample-efficiency benchmark, bdpi-sequential), and it trains ~13% slower here.
+# actor_update joint (BDPI's default; all critics' CPI targets from the same actor, fitted
+# together once), written out because it was measured here: on the same 3 seeds x 50,000 steps
+# the paper's sequential update's evaluations from 25,000 steps on average 407 against 454 (the
+# sample-efficiency benchmark, bdpi-sequential), and it trains ~13% slower.
 CartPole-v1:
   <<: *seed-paper-proximity
   n_timesteps: !!float 5e4
@@ -58,11 +58,11 @@ CartPole-v1:
 
 # ECML settings for LunarLander: 16 critics, N_t 4, 20 epochs, minibatch 256, learning rate
 # 1e-4, hidden layer of 256 units. n_timesteps is our choice (about 1,000 episodes in ECML).
-# actor_update joint, not ECML's sequential update: it is what the sample-efficiency runs of this
-# entry use (the mean training return of 3 seeds passes +150 at episode 80 and is 217 over
-# episodes 291-300), and it did better on CartPole-v1; both train at ~16 env steps/s on 2 cores.
-# The sequential update is not measured here yet (bdpi-sequential in the sample-efficiency
-# benchmark: 1 seed, 44 episodes so far).
+# actor_update joint (BDPI's default), not ECML's sequential update: it is what the
+# sample-efficiency runs of this entry use (the mean training return of 3 seeds passes +150 at
+# episode 80 and is 217 over episodes 291-300). One seed of the sequential update
+# (bdpi-sequential in the sample-efficiency benchmark) learns more slowly over its first 79
+# episodes (mean of episodes 70-79: -19 against +114).
 LunarLander-v3:
   <<: *seed-paper-proximity
   n_timesteps: !!float 3e5

@@ -1,6 +1,14 @@
 """sb3-bdpi: Bootstrapped Dual Policy Iteration for Stable-Baselines3, with transfer by policy shaping."""
 
-from sb3_bdpi.bdpi import BDPI, CnnPolicy, MlpPolicy, MultiInputPolicy
+import os
+import sys
+
+if "torch" not in sys.modules:  # OpenMP reads it once, when torch loads
+    # Idle OpenMP threads sleep instead of spinning: two trainings (or a training and a test
+    # suite) sharing the cores would otherwise each run ~30x slower (docs/benchmarks.md).
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+from sb3_bdpi.bdpi import BDPI, CnnPolicy, MlpPolicy, MultiInputPolicy  # noqa: E402
 
 # The seed paper's three transfer settings (Section "Setup"): BDPI(..., advisor=..., **TRANSFER_SETTINGS["both"])
 TRANSFER_SETTINGS = {

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import gc
 import os
 import warnings
 
@@ -118,6 +119,7 @@ def test_200_create_close_cycles_leak_nothing():
         assert p.getConnectionInfo(cid)["isConnected"] == 0
         return cid
 
+    gc.collect()  # envs other tests left to the garbage collector free their clients now, not mid-count
     for i in range(10):  # warm up allocator and imports
         cycle(i)
     fds, rss = _fd_count(), _rss_mb()

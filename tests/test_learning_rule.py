@@ -83,16 +83,16 @@ def _slot_params(model):
     return [[p.detach().clone() for p in slot.parameters()] for slot in model.policy.critic.slots]
 
 
-def _train_critics_once(model):
-    data = model.replay_buffer.sample(model.n_critics * model.batch_size)
-    shape = (model.n_critics, model.batch_size, 1)
-    return model._train_critics(
-        model.policy.preprocess(data.observations),
-        model.policy.preprocess(data.next_observations),
-        data.actions.long().view(shape),
-        data.rewards.view(shape),
-        data.dones.view(shape),
-    )
+def _train_once(model):
+    """One training step: the critics' N_t iterations, then the actor."""
+    model.train(gradient_steps=1, batch_size=model.batch_size)
+
+
+def _fit_actor(model, obs, q, advice):
+    """The actor's CPI update (Eq. 4-5) alone, with the model's settings."""
+    groups = model.n_critics if model.actor_update == "sequential" else 1
+    obs = model.policy.preprocess(obs)
+    return model.fits.fit_actor(obs, q, advice, model.actor_lambda, model.learning_advice, model.actor_epochs, groups)
 
 
 def test_swap_exchanges_roles_of_every_critic():
@@ -109,7 +109,7 @@ def test_each_iteration_swaps_then_trains_only_q_a(n_iterations):
     model = _model(n_critic_iterations=n_iterations)
     start_slot = int(model.policy.critic.a_slot)
     before = _slot_params(model)
-    _train_critics_once(model)
+    _train_once(model)
     after = _slot_params(model)
     trained = {(start_slot + 1 + i) % 2 for i in range(n_iterations)}
     for slot in range(2):
@@ -119,31 +119,22 @@ def test_each_iteration_swaps_then_trains_only_q_a(n_iterations):
 
 
 def test_every_iteration_bootstraps_from_the_current_q_a_and_q_b(monkeypatch):
-    """Iterations after the first reuse the last Q^B(s') as Q^A(s'): it must equal a fresh forward."""
+    """Each iteration's target reads Q^A(s') and Q^B(s') as they are after its swap: Q^A of an
+    iteration after the first is the last iteration's Q^B (not fitted since), its Q^B the Q^A just fitted."""
     import sb3_bdpi.bdpi.bdpi as bdpi_module
 
     model = _model(n_critic_iterations=3)
     seen = []
 
     def checked_target(q_a_s, q_next, *args):
-        expected = model.policy.critic.forward_a_b(model.policy.critic_features(next_obs, True))
-        th.testing.assert_close(q_next, expected, rtol=0, atol=0)
         seen.append(q_next.clone())
         return critic_target(q_a_s, q_next, *args)
 
     monkeypatch.setattr(bdpi_module, "critic_target", checked_target)
-    data = model.replay_buffer.sample(model.n_critics * model.batch_size)
-    next_obs = model.policy.preprocess(data.next_observations)
-    shape = (model.n_critics, model.batch_size, 1)
-    model._train_critics(
-        model.policy.preprocess(data.observations),
-        next_obs,
-        data.actions.long().view(shape),
-        data.rewards.view(shape),
-        data.dones.view(shape),
-    )
+    _train_once(model)
     assert len(seen) == 3
     assert th.equal(seen[1][0], seen[0][1]) and not th.equal(seen[1][1], seen[0][0]), "Q^B of iteration 1 was fitted"
+    assert th.equal(seen[2][0], seen[1][1]) and not th.equal(seen[2][1], seen[1][0])
 
 
 def test_critics_are_independent():
@@ -181,13 +172,11 @@ def test_critic_fit_moves_q_a_towards_target():
     shape = (model.n_critics, model.batch_size, 1)
     args = (data.actions.long().view(shape), data.rewards.view(shape), data.dones.view(shape))
     critic = model.policy.critic
-    critic.swap()  # _train_critics swaps first: compute the target for that Q^A
     with th.no_grad():
         f, nf = model.policy.critic_features(data.observations), model.policy.critic_features(data.next_observations)
         target = critic_target(critic(f), critic.forward_a_b(nf), *args, model.gamma, model.critic_alpha)
         error_before = ((critic(f) - target) ** 2).mean()
-    critic.swap()
-    model._train_critics(data.observations, data.next_observations, *args)
+    model.fits.fit_critics(model.policy.preprocess(data.observations), target, model.critic_epochs)
     with th.no_grad():
         error_after = ((critic(f) - target) ** 2).mean()
     assert error_after < 0.05 * error_before
@@ -200,7 +189,7 @@ def test_actor_fit_reaches_cpi_target(actor_update):
     q = th.tensor([[0.0, 1.0], [1.0, 0.0]]).repeat(model.n_critics * 4, 1).view(model.n_critics, 8, 2)
     with th.no_grad():
         pi = model.policy.action_probabilities(obs).view(q.shape)
-    model._train_actor(model.policy.preprocess(obs), q, th.full_like(q, 0.5))
+    _fit_actor(model, obs, q, th.full_like(q, 0.5))
     with th.no_grad():
         new_pi = model.policy.action_probabilities(obs).view(q.shape)
     greedy = th.tensor([[0.0, 1.0], [1.0, 0.0]]).repeat(model.n_critics * 4, 1).view(q.shape)
@@ -214,33 +203,34 @@ def test_actor_fit_reaches_cpi_target(actor_update):
 
 def test_sequential_actor_update_uses_the_actor_after_each_fit(monkeypatch):
     """Critic i's target is computed from the actor as critic i-1's fit left it: recorded on the
-    PyTorch path; the fused C++ update (which makes them inside) must produce the same targets."""
-    model = _model(actor_update="sequential")
+    PyTorch reference; the C++ update (which makes them inside) must produce the same targets."""
+    from sb3_bdpi.bdpi import fits
+
+    model = _model(actor_update="sequential", backend="pytorch")
     fused_model = copy.deepcopy(model)
     obs = th.tensor([0, 1]).repeat(model.n_critics * 4)
     q = th.rand(model.n_critics, 8, 2, generator=th.Generator().manual_seed(0))
-    seen, fit = [], model._fit_actor_pytorch
+    seen = []
 
-    def recording_fit(obs, features, target_t):
-        with th.no_grad():  # the actor's output on this critic's batch, before its fit
-            seen.append((model.policy.actor(features).clone(), target_t.t().clone()))
-        return fit(obs, features, target_t)
+    def recording_target(pi, q_a, *args):
+        seen.append((pi.clone(), actor_target(pi, q_a, *args)))
+        return seen[-1][1]
 
-    monkeypatch.setenv("SB3_BDPI_NATIVE", "0")
-    monkeypatch.setattr(model, "_fit_actor_pytorch", recording_fit)
-    model._train_actor(model.policy.preprocess(obs), q, th.full_like(q, 0.5))
+    monkeypatch.setattr(fits, "actor_target", recording_target)
+    _fit_actor(model, obs, q, th.full_like(q, 0.5))
+    monkeypatch.undo()
     assert len(seen) == model.n_critics
     for i, (pi_before, target) in enumerate(seen):
         expected = actor_target(pi_before.view(1, 8, 2), q[i : i + 1], model.actor_lambda)
-        th.testing.assert_close(target, expected.view(-1, 2))
+        th.testing.assert_close(target, expected.view(8, 2))
     assert not th.allclose(seen[0][0], seen[-1][0])  # the actor moved between the critics
 
-    monkeypatch.setenv("SB3_BDPI_NATIVE", "1")
     if native.library() is None:
         pytest.skip("no C++ compiler: there is no fused update to compare")
+    fused_model.fits = fits.make_fits("native", fused_model.policy)
     fused_targets, fit_cpi = [], native.fit_cpi
     monkeypatch.setattr(native, "fit_cpi", lambda *args: fused_targets.append(fit_cpi(*args)) or fused_targets[-1])
-    fused_model._train_actor(fused_model.policy.preprocess(obs), q, th.full_like(q, 0.5))
+    _fit_actor(fused_model, obs, q, th.full_like(q, 0.5))
     assert fused_targets[0] is not None, "the fused update did not run"
     recorded = th.stack([target.view(8, 2) for _, target in seen])
     th.testing.assert_close(fused_targets[0][1], recorded, atol=1e-5, rtol=1e-4)

@@ -1,4 +1,5 @@
-"""The fused C++ fits (sb3_bdpi.bdpi.native) equal the PyTorch fits they replace."""
+"""The C++ fast path (sb3_bdpi.bdpi.native) computes what the PyTorch reference
+(sb3_bdpi.bdpi.fits.PyTorchFits: autograd and Adam's step) computes, formula by formula."""
 
 import copy
 import os
@@ -7,16 +8,18 @@ import warnings
 import numpy as np
 import pytest
 import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch import nn
 
 from sb3_bdpi import BDPI
 from sb3_bdpi.bdpi import native
 from sb3_bdpi.bdpi.ensemble import EnsembleMLP, mlp_t, stacked_forward
-from sb3_bdpi.bdpi.optim import step_function
-from sb3_bdpi.bdpi.regression import EnsembleRegression, SoftmaxRegression, bounded_logits
+from sb3_bdpi.bdpi.fits import actor_loss, critic_loss
+from sb3_bdpi.bdpi.policies import Actor, bounded_logits
 from sb3_bdpi.bdpi.targets import actor_target, cpi_weights
 
-pytestmark = pytest.mark.skipif(native.library() is None, reason="no C++ compiler: BDPI uses the PyTorch fits")
+pytestmark = pytest.mark.skipif(native.library() is None, reason="no C++ compiler: BDPI uses the PyTorch reference")
 
 # float32 sums in another order, after 20 Adam steps
 TOLERANCE = dict(rtol=1e-4, atol=2e-6)
@@ -52,10 +55,25 @@ def assert_same_state(a: nn.Module, a_optimizer, b: nn.Module, b_optimizer) -> N
         th.testing.assert_close(sp["exp_avg_sq"], sq["exp_avg_sq"], rtol=1e-4, atol=1e-9)
 
 
+def reference_fit(loss_fn, optimizer: th.optim.Optimizer, epochs: int) -> float:
+    """The reference's epoch loop (as PyTorchFits runs it): autograd, then Adam's step."""
+    for _ in range(epochs):
+        loss = loss_fn()
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+    return loss.item()
+
+
+def make_actor(n_in: int, hidden: int, n_out: int, activation: type[nn.Module] = nn.Tanh) -> Actor:
+    return Actor(FlattenExtractor(spaces.Box(-1, 1, (n_in,))), n_out, [hidden], activation)
+
+
 @SHAPES
 @ACTIVATIONS
 @pytest.mark.parametrize("weight_decay", [0.0, 0.01])
-def test_fit_ensemble_matches_pytorch(n_in, hidden, n_out, activation, weight_decay):
+def test_fit_ensemble_matches_the_reference(n_in, hidden, n_out, activation, weight_decay):
+    """The critics' fit: each member its own MSE (fits.critic_loss), Adam, epoch after epoch."""
     th.manual_seed(0)
     n_members, batch, epochs = 5, 37, 20
     mlp = EnsembleMLP(n_members, n_in, n_out, [hidden], activation)
@@ -63,56 +81,30 @@ def test_fit_ensemble_matches_pytorch(n_in, hidden, n_out, activation, weight_de
     fused, fused_optimizer = twin(mlp, optimizer)
     x, target = th.randn(n_members, batch, n_in), th.randn(n_members, batch, n_out)
 
-    regression = EnsembleRegression(mlp.params, mlp.activation, target.transpose(1, 2).contiguous())
-    step = step_function(optimizer)
-    for epoch in range(epochs):
-        loss, _ = regression.gradients(x.transpose(1, 2), with_loss=epoch == epochs - 1)
-        step()
-
+    loss = reference_fit(lambda: critic_loss(mlp(x), target), optimizer, epochs)
     fused_loss = native.fit_ensemble(fused.params, fused.activation, x, target, fused_optimizer, epochs)
-    assert fused_loss == pytest.approx(loss.item(), rel=1e-5)
+    assert fused_loss == pytest.approx(loss, rel=1e-5)
     assert_same_state(mlp, optimizer, fused, fused_optimizer)
-
-
-@SHAPES
-@ACTIVATIONS
-def test_fit_softmax_matches_pytorch(n_in, hidden, n_out, activation):
-    th.manual_seed(1)
-    batch, epochs = 301, 20
-    net = nn.Sequential(nn.Linear(n_in, hidden), activation(), nn.Linear(hidden, n_out))
-    with th.no_grad():  # some logits far apart: the bound of regression.bounded_logits holds there
-        net[2].weight.mul_(30.0)
-    optimizer = adam_with_state(net)
-    fused, fused_optimizer = twin(net, optimizer)
-    x = th.randn(batch, n_in)
-    target = th.softmax(4.0 * th.randn(batch, n_out), dim=1)
-
-    def params(module):
-        return [(module[0].weight, module[0].bias), (module[2].weight, module[2].bias)]
-
-    regression = SoftmaxRegression(params(net), net[1], target.t().contiguous())
-    step = step_function(optimizer)
-    for epoch in range(epochs):
-        loss, _ = regression.gradients(x.t(), with_loss=epoch == epochs - 1)
-        step()
-
-    fused_loss = native.fit_softmax(params(fused), fused[1], x, target, fused_optimizer, epochs)
-    assert fused_loss == pytest.approx(loss.item(), rel=1e-5)
-    assert_same_state(net, optimizer, fused, fused_optimizer)
 
 
 @pytest.mark.parametrize("n_groups", [1, 3])
 @pytest.mark.parametrize("learning_advice", [0.0, 0.5])
 @pytest.mark.parametrize("n_threads", [1, 3])
-@pytest.mark.parametrize("n_in, hidden, n_out", [(8, 256, 4), (3, 21, 5)])
-def test_fit_cpi_matches_pytorch(n_groups, learning_advice, n_threads, n_in, hidden, n_out):
-    """The fused CPI update: group after group, each group's targets (Eq. 4-5) made from the
-    actor as the previous groups' fits left it, as actor_target and SoftmaxRegression compute."""
+@pytest.mark.parametrize(
+    "n_in, hidden, n_out, activation", [(8, 256, 4, nn.Tanh), (3, 21, 5, nn.ReLU), (4, 100, 2, nn.Tanh)]
+)
+def test_fit_cpi_matches_the_reference(n_groups, learning_advice, n_threads, n_in, hidden, n_out, activation):
+    """The actor's CPI update: group after group, each group's targets (Eq. 4-5,
+    targets.actor_target with cpi_weights) made from the actor as the previous groups' fits
+    left it, then fitted to fits.actor_loss through policies.Actor (bounded logits, softmax,
+    tiny gradients flushed). One group is the joint update."""
     th.manual_seed(2)
     batch, epochs, actor_lambda = 200, 6, 0.3  # 200 rows: up to 4 threads split a group
-    net = nn.Sequential(nn.Linear(n_in, hidden), nn.Tanh(), nn.Linear(hidden, n_out))
-    optimizer = adam_with_state(net)
-    fused, fused_optimizer = twin(net, optimizer)
+    actor = make_actor(n_in, hidden, n_out, activation)
+    with th.no_grad():  # some logits far apart: the bound of policies.bounded_logits holds there
+        actor.logits[-1].weight.mul_(30.0)
+    optimizer = adam_with_state(actor)
+    fused, fused_optimizer = twin(actor, optimizer)
     x = th.randn(n_groups * batch, n_in)
     q_a = th.randn(n_groups, batch, n_out)
     q_a[0, 0] = 1.0  # a tie: the first maximum is greedy, as torch.argmax picks
@@ -120,27 +112,22 @@ def test_fit_cpi_matches_pytorch(n_groups, learning_advice, n_threads, n_in, hid
     advice[0, 1] = th.nn.functional.one_hot(th.tensor(0), n_out)  # a deterministic advisor on some rows
     advice[-1, 2] = 0.0  # no information: the shaping keeps pi
     q_a[-1, 3, 1] = float("nan")  # greedy: torch.argmax's NaN
-    params = [(net[0].weight, net[0].bias), (net[2].weight, net[2].bias)]
 
-    step, losses, targets = step_function(optimizer), [], []
+    losses, targets = [], []
     for group in range(n_groups):
         rows = x[group * batch : (group + 1) * batch]
         with th.no_grad():
-            pi = th.softmax(bounded_logits(mlp_t(rows.t(), params, net[1])), dim=0).t()
-        target = actor_target(pi, q_a[group], actor_lambda, advice[group], learning_advice)
+            target = actor_target(actor(rows), q_a[group], actor_lambda, advice[group], learning_advice)
         targets.append(target)
-        regression = SoftmaxRegression(params, net[1], target.t().contiguous())
-        for epoch in range(epochs):
-            loss, _ = regression.gradients(rows.t(), with_loss=epoch == epochs - 1)
-            step()
-        losses.append(loss.item())
+        losses.append(
+            reference_fit(lambda rows=rows, target=target: actor_loss(actor(rows), target), optimizer, epochs)
+        )
 
     weights = cpi_weights(actor_lambda, learning_advice)
-    fused_params = [(fused[0].weight, fused[0].bias), (fused[2].weight, fused[2].bias)]
     threads = th.get_num_threads()
     th.set_num_threads(n_threads)  # the rows of a group split between threads, or not
     try:
-        result = native.fit_cpi(fused_params, fused[1], x, q_a, advice, weights, fused_optimizer, epochs)
+        result = native.fit_cpi(fused.params, fused.activation, x, q_a, advice, weights, fused_optimizer, epochs)
     finally:
         th.set_num_threads(threads)
     assert result is not None
@@ -148,7 +135,7 @@ def test_fit_cpi_matches_pytorch(n_groups, learning_advice, n_threads, n_in, hid
     th.testing.assert_close(fused_targets[0, 0], targets[0][0], **TOLERANCE)  # the tie
     th.testing.assert_close(fused_targets, th.stack(targets), **TOLERANCE)
     assert fused_loss == pytest.approx(np.mean(losses), rel=1e-4)
-    assert_same_state(net, optimizer, fused, fused_optimizer)
+    assert_same_state(actor, optimizer, fused, fused_optimizer)
 
 
 @SHAPES
@@ -156,6 +143,7 @@ def test_fit_cpi_matches_pytorch(n_groups, learning_advice, n_threads, n_in, hid
 def test_forward_matches_pytorch(n_in, hidden, n_out, activation):
     th.manual_seed(4)
     q_a, q_b = EnsembleMLP(5, n_in, n_out, [hidden], activation), EnsembleMLP(5, n_in, n_out, [hidden], activation)
+    q_a.native = q_b.native = True
     x = th.randn(5, 300, n_in)  # more than one chunk of samples per member
     net = nn.Sequential(nn.Linear(n_in, hidden), activation(), nn.Linear(hidden, n_out))
     net_params = [(net[0].weight, net[0].bias), (net[2].weight, net[2].bias)]
@@ -200,6 +188,7 @@ def test_infinite_input_gives_what_torch_gives():
     """Padding units (21 hidden units fill 2 vectors) must not turn 0 * inf into NaN outputs."""
     th.manual_seed(7)
     q = EnsembleMLP(2, 3, 2, [21], nn.Tanh)
+    q.native = True
     x = th.randn(2, 5, 3)
     x[0, 1, 2] = float("inf")
     x[1, 3, 0] = -float("inf")
@@ -213,6 +202,7 @@ def test_infinite_input_gives_what_torch_gives():
 def test_forward_leaves_to_pytorch_what_it_cannot_do():
     th.manual_seed(5)
     q = EnsembleMLP(3, 4, 2, [8], nn.Tanh)
+    q.native = True
     actor_net = nn.Sequential(nn.Linear(4, 8), nn.Tanh(), nn.Linear(8, 2))
     actor_params = [(actor_net[0].weight, actor_net[0].bias), (actor_net[2].weight, actor_net[2].bias)]
     with th.no_grad():
@@ -237,6 +227,7 @@ def test_nan_stays_nan():
     x[1, 2, 0] = float("nan")
     for activation in (nn.Tanh, nn.ReLU):
         q = EnsembleMLP(3, 4, 2, [8], activation)
+        q.native = True
         with th.no_grad():
             out = q(x)
         assert out[1, 2].isnan().all() and not out[0].isnan().any() and not out[1, 3].isnan().any()
@@ -289,19 +280,12 @@ def test_fits_not_covered_change_nothing():
         assert all(th.equal(p, q) for p, q in zip(mlp.parameters(), before)), name
 
 
-def test_disabled_by_environment(monkeypatch):
-    mlp = EnsembleMLP(3, 4, 2, [8], nn.Tanh)
-    optimizer = adam_with_state(mlp)
-    monkeypatch.setenv("SB3_BDPI_NATIVE", "0")
-    assert native.fit_ensemble(mlp.params, mlp.activation, th.randn(3, 8, 4), th.randn(3, 8, 2), optimizer, 3) is None
-
-
 def test_build_failure_warns_and_falls_back(monkeypatch, tmp_path):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))  # nothing cached: it must build
     monkeypatch.setenv("CXX", "false")  # a "compiler" that always fails
     native.library.cache_clear()
     try:
-        with pytest.warns(RuntimeWarning, match="fused CPU kernels are unavailable"):
+        with pytest.warns(RuntimeWarning, match="C\\+\\+ kernels are unavailable"):
             assert native.library() is None
         assert not list(tmp_path.rglob("*.so")), "a failed build must leave no library behind"
     finally:
@@ -319,8 +303,8 @@ def test_portable_build_when_tuning_is_refused(monkeypatch, tmp_path):
             warnings.simplefilter("error")
             assert native.library() is not None
         assert len(list(tmp_path.rglob("*.so"))) == 1
-        test_fit_ensemble_matches_pytorch(8, 256, 4, nn.Tanh, 0.0)
-        test_fit_softmax_matches_pytorch(4, 100, 2, nn.Tanh)
+        test_fit_ensemble_matches_the_reference(8, 256, 4, nn.Tanh, 0.0)
+        test_fit_cpi_matches_the_reference(1, 0.0, 2, 4, 100, 2, nn.Tanh)
         assert_tanh_accurate()
     finally:
         monkeypatch.undo()
@@ -336,8 +320,11 @@ def test_build_is_cached(monkeypatch, tmp_path):
 
 
 @pytest.mark.parametrize("actor_update", ["sequential", "joint"])
-def test_bdpi_trains_the_same_with_and_without_native(monkeypatch, actor_update):
-    """One BDPI training step from the same state, fused or not, ends in the same networks."""
+def test_bdpi_trains_the_same_with_either_backend(monkeypatch, actor_update):
+    """One BDPI training step from the same state, with the C++ kernels or with the PyTorch
+    reference, ends in the same networks and optimizer states."""
+    from sb3_bdpi.bdpi.fits import make_fits
+
     kwargs = dict(n_critics=3, batch_size=16, buffer_size=500, learning_starts=64, critic_epochs=5, actor_epochs=5)
     model = BDPI(
         "MlpPolicy", "CartPole-v1", seed=0, policy_kwargs=dict(net_arch=[16]), actor_update=actor_update, **kwargs
@@ -347,17 +334,56 @@ def test_bdpi_trains_the_same_with_and_without_native(monkeypatch, actor_update)
     fit = native._fit
     monkeypatch.setattr(native, "_fit", lambda *args, **kw: fused_fits.append(fit(*args, **kw)) or fused_fits[-1])
     states = {}
-    for flag in ("1", "0"):
-        monkeypatch.setenv("SB3_BDPI_NATIVE", flag)
+    for backend in ("native", "pytorch"):
         twin_model = copy.deepcopy(model)
+        twin_model.fits = make_fits(backend, twin_model.policy)
         th.manual_seed(3)
         np.random.seed(3)  # the replay buffer samples with NumPy
         with warnings.catch_warnings():
             warnings.simplefilter("error")  # no fallback warning either
             twin_model.train(gradient_steps=1, batch_size=16)
-        states[flag] = twin_model.policy.state_dict()
-    n_fits = 2  # the critics' fit and the actor's whole CPI update
-    assert len(fused_fits) == 2 * n_fits and all(loss is not None for loss in fused_fits[:n_fits])
-    assert fused_fits[n_fits:] == [None] * n_fits  # disabled: the PyTorch fits
-    for name, value in states["1"].items():
-        th.testing.assert_close(value, states["0"][name], **TOLERANCE, msg=name)
+        states[backend] = (twin_model.policy.state_dict(), twin_model.policy.critic_optimizer.state_dict())
+    n_fits = 2  # the critics' fit and the actor's whole CPI update, in C++; none with the reference
+    assert len(fused_fits) == n_fits and all(loss is not None for loss in fused_fits)
+    for name, value in states["native"][0].items():
+        th.testing.assert_close(value, states["pytorch"][0][name], **TOLERANCE, msg=name)
+    for key, state in states["native"][1]["state"].items():
+        th.testing.assert_close(state["exp_avg"], states["pytorch"][1]["state"][key]["exp_avg"], **TOLERANCE)
+
+
+def test_backend_native_names_what_the_kernels_do_not_cover():
+    with pytest.raises(ValueError, match="2 hidden layers"):
+        BDPI("MlpPolicy", "CartPole-v1", backend="native", policy_kwargs=dict(net_arch=[8, 8])).learn(1)
+    with pytest.raises(ValueError, match="activation ELU"):
+        BDPI("MlpPolicy", "CartPole-v1", backend="native", policy_kwargs=dict(activation_fn=nn.ELU)).learn(1)
+
+
+def test_backend_auto_says_once_where_it_falls_back():
+    model = BDPI(
+        "MlpPolicy",
+        "CartPole-v1",
+        n_critics=2,
+        batch_size=8,
+        learning_starts=8,
+        critic_epochs=1,
+        actor_epochs=1,
+        policy_kwargs=dict(net_arch=[8, 8]),
+    )
+    with pytest.warns(RuntimeWarning, match="PyTorch reference where the C\\+\\+ kernels do not cover") as record:
+        model.learn(20)
+        model.learn(20, reset_num_timesteps=False)
+    assert len([w for w in record if "kernels do not cover" in str(w.message)]) == 1
+    assert type(model.fits).__name__ == "NativeFits" and model.fits.critic_gap and model.fits.actor_gap
+
+
+def test_predict_never_builds_the_kernels(tmp_path, monkeypatch):
+    """A loaded model predicts with PyTorch: compiling happens at learn() (or sb3_bdpi.build), never in predict()."""
+    model = BDPI(
+        "MlpPolicy", "CartPole-v1", n_critics=2, batch_size=8, learning_starts=8, critic_epochs=1, actor_epochs=1
+    )
+    model.save(tmp_path / "model.zip")
+    built = []
+    monkeypatch.setattr(native, "library", lambda: built.append(1))
+    loaded = BDPI.load(tmp_path / "model.zip")
+    loaded.predict(np.zeros(4, dtype=np.float32))
+    assert not built

@@ -108,11 +108,11 @@ def test_actor_update_is_saved_and_older_models_keep_the_joint_update(tmp_path):
     import json
     import zipfile
 
-    model = BDPI("MlpPolicy", IdentityEnv(3), seed=0, **TINY).learn(30)
-    assert model.actor_update == "sequential"  # the paper's rule, by default
+    assert BDPI("MlpPolicy", IdentityEnv(3), **TINY).actor_update == "joint"  # the default, by measurement
+    model = BDPI("MlpPolicy", IdentityEnv(3), seed=0, actor_update="sequential", **TINY).learn(30)
     model.save(tmp_path / "model")
     assert BDPI.load(tmp_path / "model").actor_update == "sequential"
-    # a model saved before actor_update existed was trained with the joint update
+    # a model saved before actor_update existed was trained with the joint update, the default
     with zipfile.ZipFile(tmp_path / "model.zip") as source, zipfile.ZipFile(tmp_path / "old.zip", "w") as old:
         for item in source.infolist():
             content = source.read(item.filename)

@@ -83,8 +83,19 @@ def test_stored_advice_matches_its_state_with_images():
 def test_sampled_advice_is_the_advice_of_the_sampled_states():
     env = DummyVecEnv([lambda: CountingEnv(0, 3), lambda: CountingEnv(1, 5)])
     model = BDPI("MlpPolicy", env, advisor=id_advisor, seed=0, **TINY).learn(60)
-    samples, advice = model.replay_buffer.sample_with_advice(64)
-    np.testing.assert_allclose(advice.numpy(), expected_advice(samples.observations.numpy()[:, 0]), rtol=1e-6)
+    samples = model.replay_buffer.sample(64)
+    np.testing.assert_allclose(samples.advice.numpy(), expected_advice(samples.observations.numpy()[:, 0]), rtol=1e-6)
+
+
+def test_buffer_filled_by_hand_without_advice_stores_uniform_advice():
+    """SB3's add() contract holds without an advisor; with one, advice=... goes with the transition."""
+    model = BDPI("MlpPolicy", CountingEnv(0, 3), seed=0, **TINY)
+    buffer = model.replay_buffer
+    obs, infos = np.zeros((1, 1), dtype=np.float32), [{}]
+    buffer.add(obs, obs, np.array([1]), np.array([0.5]), np.array([False]), infos)
+    buffer.add(obs, obs, np.array([0]), np.array([0.5]), np.array([False]), infos, advice=np.array([[0.9, 0.1]]))
+    buffer.extend(obs[None], obs[None], np.array([[1]]), np.array([[0.0]]), np.array([[True]]), [infos])
+    np.testing.assert_allclose(buffer.advice[:3, 0], [[0.5, 0.5], [0.9, 0.1], [0.5, 0.5]])
 
 
 def test_perfect_advisor_on_uninformative_observations_acts_right_from_the_first_step():

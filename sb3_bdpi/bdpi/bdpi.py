@@ -20,15 +20,13 @@ try:  # stable-baselines3 >= 2.6; get_schedule_fn is deprecated there
 except ImportError:  # pragma: no cover
     from stable_baselines3.common.utils import get_schedule_fn as as_schedule
 
-from sb3_bdpi.bdpi import native
-from sb3_bdpi.bdpi.optim import step_function
+from sb3_bdpi.bdpi.fits import BACKENDS, PyTorchFits, make_fits
 from sb3_bdpi.bdpi.policies import BDPIPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
-from sb3_bdpi.bdpi.regression import EnsembleRegression, SoftmaxRegression
-from sb3_bdpi.bdpi.targets import actor_target, cpi_weights, critic_target, policy_shaping
-from sb3_bdpi.common.advisor import check_advice, is_spec, make_advisor
+from sb3_bdpi.bdpi.targets import critic_target
 from sb3_bdpi.common.buffers import AdvisedDictReplayBuffer, AdvisedReplayBuffer
 from sb3_bdpi.common.imports import import_object
 from sb3_bdpi.common.memory import keep_freed_memory
+from sb3_bdpi.common.transfer import Transfer
 
 SelfBDPI = TypeVar("SelfBDPI", bound="BDPI")
 ACTOR_UPDATES = ("sequential", "joint")
@@ -70,14 +68,19 @@ class BDPI(OffPolicyAlgorithm):
         actor moves towards each critic's greedy policy. Not an optimizer learning rate.
     :param critic_epochs: Gradient steps fitting each Q^A to its target, per iteration
     :param actor_epochs: Gradient steps fitting the actor to its target, per CPI step (see ``actor_update``)
-    :param actor_update: How the actor follows the N_c critics. ``"sequential"`` (the paper's rule): the
-        CPI step (Eq. 4) is applied N_c times, critic after critic, each on that critic's minibatch
-        with the target computed from the actor as the previous fit left it, each fitted for
-        ``actor_epochs`` steps. ``"joint"``: the N_c targets are computed from the same actor and
-        fitted together, once, for ``actor_epochs`` steps (a cheaper approximation: N_c times fewer
-        optimizer steps on the actor, and each state moves by at most one CPI step per epoch).
-        ``None`` (the default) is ``"sequential"``, except for models saved before this argument
-        existed, which were trained with the joint update and keep it when loaded.
+    :param actor_update: How the actor follows the N_c critics (Eq. 4-5). ``"joint"`` (the default):
+        the N_c CPI targets, each on its critic's minibatch, are computed from the same actor and
+        fitted together for ``actor_epochs`` steps. ``"sequential"`` (the papers' rule): the CPI
+        step is applied critic after critic, each target computed from the actor as the previous
+        fit left it, each fitted for ``actor_epochs`` steps (N_c times the actor's optimizer steps).
+        Joint is the default by measurement: on CartPole-v1 (3 seeds x 50,000 steps) its
+        evaluations after 25,000 steps average 454 against 407, and it trains faster
+        (docs/benchmarks.md).
+    :param backend: Which implementation fits the networks: ``"auto"`` (the C++ kernels of
+        :mod:`sb3_bdpi.bdpi.native` where they cover the model, compiled at the first ``learn()``;
+        the PyTorch reference elsewhere, saying so once), ``"native"`` (the kernels, or an error
+        naming what they do not cover), ``"pytorch"`` (the reference: autograd and
+        ``optimizer.step()``, any network, device or optimizer). Both compute the same update.
     :param advisor: Source policy for transfer by policy shaping (Plisnier et al., 2019): a callable
         mapping a batch of privileged observations (n, ...) to action probabilities (n, n_actions),
         an SB3 model or policy, a path to a saved ``.zip``, a ``"module:attr"`` string or a dict spec
@@ -129,7 +132,8 @@ class BDPI(OffPolicyAlgorithm):
         actor_lambda: float = 0.05,
         critic_epochs: int = 20,
         actor_epochs: int = 20,
-        actor_update: str | None = None,
+        actor_update: str = "joint",
+        backend: str = "auto",
         advisor: Any = None,
         advisor_obs_key: str = "proximity",
         acting_advice: bool = True,
@@ -145,10 +149,6 @@ class BDPI(OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        if actor_update is None:
-            # load() builds the model without setup, then restores what was saved: a model saved
-            # before actor_update existed was trained with the joint update, and goes on with it
-            actor_update = "sequential" if _init_setup_model else "joint"
         super().__init__(
             policy,
             env,
@@ -193,15 +193,11 @@ class BDPI(OffPolicyAlgorithm):
         self.critic_epochs = critic_epochs
         self.actor_epochs = actor_epochs
         self.actor_update = actor_update
-        self.advisor = advisor
-        self.advisor_obs_key = advisor_obs_key
+        self.backend = backend
         self.acting_advice = acting_advice
         self.learning_advice = learning_advice
-        # Set when a loaded model was trained with an advisor that could not be saved
-        self.unsaved_advisor: str | None = None
-        # A bad advisor is an error when building a model; on load (no setup here) it is stated
-        # instead, so that a deployed policy loads without its lab-only advisor.
-        self._strict_advisor = _init_setup_model
+        # The advisor, its info key and the advice of the current states (saved with the model)
+        self.transfer = Transfer(advisor, advisor_obs_key)
         self._check_hyperparameters()
 
         if advisor is None and learning_advice > 0 and _init_setup_model:
@@ -230,62 +226,53 @@ class BDPI(OffPolicyAlgorithm):
                 f"got {self.replay_buffer_class.__name__}"
             )
         super()._setup_model()
+        # n_critics is BDPI's argument: the stored policy_kwargs stay the user's (load() compares them)
+        del self.policy_kwargs["n_critics"]
         lr = self.learning_rate if self.actor_learning_rate is None else self.actor_learning_rate
         self.actor_lr_schedule = as_schedule(lr)
-        saved_advice = getattr(self, "_last_advice", None)  # set by load(): the advice of _last_obs
-        try:
-            self._attach_advisor(self.advisor)
-            self._last_advice = saved_advice  # load(force_reset=False) goes on with it (load() drops
-            # it where another advisor is given)
-        except (ImportError, OSError, ValueError, TypeError) as error:
-            if self._strict_advisor:
-                raise
-            warnings.warn(
-                f"the saved advisor {self.advisor!r} could not be restored ({error}); predict() works "
-                "without it, and training needs model.set_advisor(...) first",
-                stacklevel=2,
-            )
-            self.unsaved_advisor, self.advisor = f"{self.advisor!r} (not restored: {error})", None
-            self._attach_advisor(None)
+        given = {key: self.__dict__.pop(key) for key in ("advisor", "advisor_obs_key") if key in self.__dict__}
+        if "advisor_obs_key" in given:  # BDPI.load(path, advisor_obs_key=...)
+            self.transfer.obs_key = given["advisor_obs_key"]
+        if "advisor" in given:  # BDPI.load(path, advisor=...): the saved advice is dropped, the env restarts
+            self.transfer.set_advisor(given["advisor"])
+        else:
+            self.transfer.restore()  # a loaded model's advisor spec, resolved again (or stated missing)
+        self.transfer.check_actions(int(self.action_space.n))  # type: ignore[union-attr]
+        self.fits: PyTorchFits | None = None  # chosen by backend at the first learn()
 
     # ----------------------------------------------------------------------------------------
-    # Transfer: the advisor
+    # Transfer: the advisor (sb3_bdpi.common.transfer)
     # ----------------------------------------------------------------------------------------
+    @property
+    def advisor(self) -> Any:
+        """The advisor as given (``None`` without, or where a loaded one could not be restored)."""
+        return self.transfer.advisor
+
+    @property
+    def advisor_obs_key(self) -> str:
+        return self.transfer.obs_key
+
+    @property
+    def unsaved_advisor(self) -> str | None:
+        """What a loaded model's advisor was, where it could not be saved or restored."""
+        return self.transfer.unsaved
+
+    @property
+    def has_advisor(self) -> bool:
+        return self.transfer.active
+
     def set_advisor(self, advisor: Any) -> None:
         """Attach (or, with ``None``, remove) the advisor, e.g. after loading a model whose
         advisor was a Python object that could not be saved.
 
         :param advisor: anything ``advisor`` accepts in the constructor, or ``None``
         """
-        self._attach_advisor(advisor)
-        self.unsaved_advisor = None
-
-    def _attach_advisor(self, advisor: Any) -> None:
-        advise = make_advisor(advisor) if advisor is not None else None
-        advisor_actions, n_actions = getattr(advise, "n_actions", None), int(self.action_space.n)  # type: ignore[union-attr]
-        if advisor_actions is not None and advisor_actions != n_actions:
-            raise ValueError(f"the advisor has {advisor_actions} actions, the env has {n_actions}")
-        self.advisor, self._advise = advisor, advise
-        self._last_advice: np.ndarray | None = None
+        self.transfer.set_advisor(advisor)
 
     def advice(self, infos: list[dict[str, Any]]) -> np.ndarray:
-        """The advisor's action probabilities for the states whose infos are given: (n, n_actions).
-
-        Without an advisor the advice is uniform, which leaves policy shaping and the actor's
-        target unchanged.
-        """
-        n_actions = int(self.action_space.n)  # type: ignore[union-attr]
-        if self._advise is None:
-            return np.full((len(infos), n_actions), 1.0 / n_actions, dtype=np.float32)
-        key = self.advisor_obs_key
-        for info in infos:
-            if key not in info:
-                raise KeyError(
-                    f"the advisor reads info[{key!r}], but the env's info has no such entry "
-                    f"(keys present: {sorted(info)}); set advisor_obs_key to one of them"
-                )
-        privileged = np.stack([np.asarray(info[key]) for info in infos])
-        return check_advice(self._advise(privileged), len(infos), n_actions)
+        """The advisor's action probabilities for the states whose infos are given: (n, n_actions);
+        uniform without an advisor, which leaves policy shaping and the actor's target unchanged."""
+        return self.transfer.advice(infos)
 
     def advised_action_probabilities(self, observation: Any, infos: list[dict[str, Any]]) -> np.ndarray:
         """pi * pi_src / (pi . pi_src) for a batch of observations and their infos (lab use;
@@ -293,8 +280,7 @@ class BDPI(OffPolicyAlgorithm):
         obs_tensor, _ = self.policy.obs_to_tensor(observation)
         with th.no_grad():
             probs = self.policy.action_probabilities(obs_tensor)
-            advice = th.as_tensor(self.advice(infos), device=probs.device)
-            return policy_shaping(probs, advice).cpu().numpy()
+            return self.transfer.shape(probs, self.transfer.advice(infos)).cpu().numpy()
 
     def _check_hyperparameters(self) -> None:
         """Reject hyperparameters BDPI cannot run with (at construction, and again at learn())."""
@@ -309,17 +295,10 @@ class BDPI(OffPolicyAlgorithm):
             critic_epochs=self.critic_epochs,
             actor_epochs=self.actor_epochs,
             actor_update=self.actor_update,
+            backend=self.backend,
             learning_advice=self.learning_advice,
             policy_kwargs=self.policy_kwargs,
         )
-
-    def _check_advisor_present(self) -> None:
-        if self.unsaved_advisor is not None and self._advise is None:
-            raise ValueError(
-                f"this model was trained with an advisor that could not be saved ({self.unsaved_advisor}). "
-                "Re-attach it with model.set_advisor(advisor), or call model.set_advisor(None) to go on "
-                "training without advice."
-            )
 
     def _setup_learn(
         self,
@@ -329,14 +308,15 @@ class BDPI(OffPolicyAlgorithm):
         tb_log_name: str = "run",
         progress_bar: bool = False,
     ) -> Any:
-        self._check_advisor_present()
+        self.transfer.check_present()
         self._check_hyperparameters()  # again: they may have been changed since, or on load
-        if self._last_advice is None or len(self._last_advice) != self.n_envs:
+        self._choose_fits()
+        if not self.transfer.fits(self.n_envs):
             self._last_obs = None  # reset the env: the advice needs the infos of the first states
         env_reset = reset_num_timesteps or self._last_obs is None  # what super() resets the env on
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         if env_reset:  # new first states (a new env after set_env, too): their advice
-            self._last_advice = self.advice(self.env.unwrapped.reset_infos)  # type: ignore[union-attr]
+            self.transfer.start(self.env.unwrapped.reset_infos)  # type: ignore[union-attr]
         return result
 
     def _store_transition(
@@ -348,13 +328,10 @@ class BDPI(OffPolicyAlgorithm):
         dones: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
-        replay_buffer.stage_advice(self._last_advice)  # type: ignore[attr-defined]  # advice of s_t
+        # The advice of s_t goes with its transition; then the states now acted in are advised
+        acted_in = self.transfer.step(dones, infos, self.env.unwrapped.reset_infos)  # type: ignore[union-attr]
+        replay_buffer.stage_advice(acted_in)  # type: ignore[attr-defined]
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
-        # The state now acted in: a done env has already been reset, its info is in reset_infos
-        reset_infos = self.env.unwrapped.reset_infos  # type: ignore[union-attr]
-        self._last_advice = self.advice(
-            [reset_infos[i] if done else info for i, (done, info) in enumerate(zip(dones, infos))]
-        )
 
     # ----------------------------------------------------------------------------------------
     # Acting
@@ -371,8 +348,8 @@ class BDPI(OffPolicyAlgorithm):
         obs_tensor, _ = self.policy.obs_to_tensor(self._last_obs)
         with th.no_grad():
             probs = self.policy.action_probabilities(obs_tensor)
-            if self._advise is not None and self.acting_advice:  # transfer at acting time (Eq. 3)
-                probs = policy_shaping(probs, th.as_tensor(self._last_advice, device=probs.device))
+            if self.transfer.active and self.acting_advice:  # transfer at acting time (Eq. 3)
+                probs = self.transfer.shape(probs)
         actions = th.multinomial(probs, 1).squeeze(-1).cpu().numpy()
         return actions, actions
 
@@ -380,171 +357,62 @@ class BDPI(OffPolicyAlgorithm):
     # Learning
     # ----------------------------------------------------------------------------------------
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
-        self.policy.set_training_mode(True)
-        self._update_learning_rate(self.policy.critic_optimizer)
-        update_learning_rate(self.policy.actor_optimizer, self.actor_lr_schedule(self._current_progress_remaining))
+        policy, critic, fits = self.policy, self.policy.critic, self._choose_fits()
+        policy.set_training_mode(True)
+        self._update_learning_rate(policy.critic_optimizer)
+        update_learning_rate(policy.actor_optimizer, self.actor_lr_schedule(self._current_progress_remaining))
 
         for _ in range(gradient_steps):
             # Every critic i gets its own minibatch b_i, all drawn from the shared buffer
-            data, advice = self.replay_buffer.sample_with_advice(  # type: ignore[union-attr]
-                self.n_critics * batch_size, env=self._vec_normalize_env
-            )
-            per_critic = (self.n_critics, batch_size, 1)
-            actions = data.actions.long().view(per_critic)
-            rewards = data.rewards.view(per_critic)
-            dones = data.dones.view(per_critic)  # 0 on time-limit truncation: it bootstraps
+            batch = self.replay_buffer.sample(self.n_critics * batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            per_critic = (self.n_critics, batch_size, -1)
+            s, s_next = policy.preprocess(batch.observations), policy.preprocess(batch.next_observations)
+            a = batch.actions.long().view(per_critic)
+            r, done = batch.rewards.view(per_critic), batch.dones.view(per_critic)  # done: 0 on truncation
 
-            # Images are scaled (and discrete observations one-hot encoded) once for every network
-            obs, next_obs = self.policy.preprocess(data.observations), self.policy.preprocess(data.next_observations)
-            critic_loss, q_a = self._train_critics(obs, next_obs, actions, rewards, dones)
-            actor_loss, entropy, agreement = self._train_actor(obs, q_a, advice.view(q_a.shape))
+            # Critics (Eq. 1-2), N_t times: swap Q^A and Q^B, make Q^A's target, fit Q^A to it
+            for _ in range(self.n_critic_iterations):
+                critic.swap()
+                with th.no_grad():
+                    q_a = critic(policy.critic_features(s, True))  # Q^A(s, .)
+                    q_next = critic.forward_a_b(policy.critic_features(s_next, True))  # Q^A(s', .), Q^B(s', .)
+                    target = critic_target(q_a, q_next, a, r, done, self.gamma, self.critic_alpha)
+                critic_loss = fits.fit_critics(s, target, self.critic_epochs)
+
+            # Actor (Eq. 4-5): CPI towards every critic's greedy action on its own minibatch
+            with th.no_grad():
+                q_a = critic(policy.critic_features(s, True))
+                advice = batch.advice.view(q_a.shape)  # pi_src of the replayed states (Eq. 5)
+                agreement = self._advice_agreement(s, advice)
+            groups = self.n_critics if self.actor_update == "sequential" else 1
+            actor_loss = fits.fit_actor(
+                s, q_a, advice, self.actor_lambda, self.learning_advice, self.actor_epochs, groups
+            )
 
         self._n_updates += gradient_steps
+        with th.no_grad():
+            probs = policy.action_probabilities(s, preprocessed=True)
         self.logger.record("train/n_updates", self._n_updates)
-        self.logger.record("train/critic_loss", critic_loss)
+        self.logger.record("train/critic_loss", critic_loss / self.n_critics)
         self.logger.record("train/actor_loss", actor_loss)
-        self.logger.record("train/entropy", entropy)
+        self.logger.record("train/entropy", -(probs * th.log(probs.clamp_min(1e-12))).sum(dim=-1).mean().item())
         self.logger.record("train/q_mean", q_a.mean().item())
         self.logger.record("train/actor_learning_rate", self.actor_lr_schedule(self._current_progress_remaining))
-        if self._advise is not None:
+        if agreement is not None:
             self.logger.record("train/advice_agreement", agreement)
 
-    def _train_critics(
-        self,
-        obs: Any,
-        next_obs: Any,
-        actions: th.Tensor,
-        rewards: th.Tensor,
-        dones: th.Tensor,
-    ) -> tuple[float, th.Tensor]:
-        """N_t iterations of: swap Q^A and Q^B, target (Eq. 1-2), fit Q^A for ``critic_epochs``."""
-        critic, policy = self.policy.critic, self.policy
-        optimizer_step = step_function(policy.critic_optimizer)  # = critic_optimizer.step(), leaner
-        trainable = policy.critic_features_trainable  # False for e.g. Flatten: features never change
-        with th.no_grad():
-            features, next_features = policy.critic_features(obs, True), policy.critic_features(next_obs, True)
-        q_next = None
-        for iteration in range(self.n_critic_iterations):
-            critic.swap()
-            with th.no_grad():  # the target of this iteration, from Q^A_k and Q^B_k (Eq. 1-2)
-                if trainable and iteration > 0:  # the extractor has learnt since
-                    features, next_features = policy.critic_features(obs, True), policy.critic_features(next_obs, True)
-                if q_next is None or trainable:
-                    q_next = critic.forward_a_b(next_features)  # (2, N_c, B, |A|): Q^A, Q^B on s'
-                else:  # Q^A is the last iteration's Q^B, not trained since: only Q^B (just fitted) is new
-                    q_next = th.stack([q_next[1], critic.q_b(next_features)])
-                target = critic_target(critic(features), q_next, actions, rewards, dones, self.gamma, self.critic_alpha)
-                target_t = target.transpose(1, 2)  # feature-major, as the critics compute
-            for p in critic.q_b.parameters():  # only Q^A learns; Adam skips parameters without gradient
-                p.grad = None
-            fused_loss = (
-                None
-                if trainable
-                else native.fit_ensemble(
-                    critic.q_a.params,
-                    critic.q_a.activation,
-                    features,
-                    target,
-                    policy.critic_optimizer,
-                    self.critic_epochs,
-                )
-            )
-            if fused_loss is not None:  # the same fit in C++ (sb3_bdpi.bdpi.native)
-                loss = th.tensor(fused_loss)
-                continue
-            # Each critic fits its own MSE; their sum keeps every critic's gradient its own
-            regression = EnsembleRegression(critic.q_a.params, critic.q_a.activation, target_t.contiguous())
-            for epoch in range(self.critic_epochs):
-                last = epoch == self.critic_epochs - 1
-                if trainable:  # through the shared features extractor too
-                    critic.features_extractor.zero_grad(set_to_none=True)
-                    features = policy.critic_features(obs, True)
-                loss, grad_x = regression.gradients(features.detach().transpose(1, 2), trainable, with_loss=last)
-                if trainable:
-                    features.backward(grad_x.transpose(1, 2))
-                optimizer_step()
-        with th.no_grad():
-            q_a = critic(policy.critic_features(obs, True) if trainable else features)
-        return loss.item() / self.n_critics, q_a
+    def _choose_fits(self) -> PyTorchFits:
+        """The implementation of the fits that ``backend`` names (the C++ kernels compile the first time)."""
+        if self.fits is None or self.fits.policy is not self.policy:
+            self.fits = make_fits(self.backend, self.policy)
+        return self.fits
 
-    def _train_actor(self, obs: Any, q_a: th.Tensor, advice: th.Tensor) -> tuple[float, float, float]:
-        """CPI towards every critic's greedy policy, each on its own batch (Eq. 4; Eq. 5 with
-        learning-time advice, ``advice`` being pi_src of the replayed states).
-
-        ``actor_update="sequential"``: for i = 1..N_c, the target on b_i is computed from the actor
-        as fitted towards critics 1..i-1, then fitted for ``actor_epochs`` steps. ``"joint"``: the
-        N_c targets come from the same actor and are fitted together, in one regression.
-        """
-        n_critics, batch, n_actions = q_a.shape
-        policy, actor = self.policy, self.policy.actor
-        trainable = policy.actor_features_trainable  # False for a parameter-free extractor
-        with th.no_grad():
-            features = actor.features_extractor(obs)
-            agreement = float("nan")  # logged with an advisor only: a forward less without
-            if self._advise is not None:
-                same = actor(features).argmax(dim=-1) == advice.view(-1, n_actions).argmax(dim=-1)
-                agreement = same.float().mean().item()
-        n_groups = n_critics if self.actor_update == "sequential" else 1
-        fused = (
-            None
-            if trainable
-            else native.fit_cpi(  # the whole update in C++ (sb3_bdpi.bdpi.native)
-                actor.params,
-                actor.activation,
-                features,
-                q_a.view(n_groups, -1, n_actions),
-                advice.view(n_groups, -1, n_actions),
-                cpi_weights(self.actor_lambda, self.learning_advice),
-                policy.actor_optimizer,
-                self.actor_epochs,
-            )
-        )
-        loss = self._train_actor_pytorch(obs, features, q_a, advice, n_groups) if fused is None else fused[0]
-        with th.no_grad():
-            probs = actor(actor.features_extractor(obs) if trainable else features)
-            entropy = -(probs * th.log(probs.clamp_min(1e-12))).sum(dim=-1).mean().item()
-        return loss, entropy, agreement
-
-    def _train_actor_pytorch(
-        self, obs: Any, features: th.Tensor, q_a: th.Tensor, advice: th.Tensor, n_groups: int
-    ) -> float:
-        """:meth:`_train_actor`'s update as tensor operations, group after group (one group of
-        all critics for the joint update); returns the mean of the groups' last losses."""
-        n_critics, batch, n_actions = q_a.shape
-        actor = self.policy.actor
-        trainable = self.policy.actor_features_trainable
-        per_group = n_critics // n_groups
-        losses = []
-        for group in range(n_groups):  # critic after critic (sequential), or all at once (joint)
-            critics = slice(group * per_group, (group + 1) * per_group)
-            rows = slice(critics.start * batch, critics.stop * batch)
-            group_obs, group_features = _rows(obs, rows), features[rows]
-            with th.no_grad():  # the actor as the previous groups' fits left it
-                if trainable and group > 0:
-                    group_features = actor.features_extractor(group_obs)
-                pi = actor(group_features).view(per_group, batch, n_actions)
-                target = actor_target(pi, q_a[critics], self.actor_lambda, advice[critics], self.learning_advice)
-            target_t = target.view(-1, n_actions).t().contiguous()
-            losses.append(self._fit_actor_pytorch(group_obs, group_features, target_t).item())
-        return float(np.mean(losses))
-
-    def _fit_actor_pytorch(self, obs: Any, features: th.Tensor, target_t: th.Tensor) -> th.Tensor:
-        """The actor's fit as tensor operations (any features extractor, network or optimizer)."""
-        policy, actor = self.policy, self.policy.actor
-        trainable = policy.actor_features_trainable
-        regression = SoftmaxRegression(actor.params, actor.activation, target_t)
-        optimizer_step = step_function(policy.actor_optimizer)  # = actor_optimizer.step(), leaner
-        for epoch in range(self.actor_epochs):
-            if trainable:
-                actor.features_extractor.zero_grad(set_to_none=True)
-                features = actor.features_extractor(obs)
-            loss, grad_x = regression.gradients(
-                features.detach().t(), trainable, with_loss=epoch == self.actor_epochs - 1
-            )
-            if trainable:
-                features.backward(grad_x.t())
-            optimizer_step()
-        return loss
+    def _advice_agreement(self, obs: Any, advice: th.Tensor) -> float | None:
+        """How often the actor's most likely action is the advisor's, before this update (with an advisor)."""
+        if not self.transfer.active:
+            return None
+        greedy = self.policy.action_probabilities(obs, preprocessed=True).argmax(dim=-1)
+        return (greedy == advice.view(-1, advice.shape[-1]).argmax(dim=-1)).float().mean().item()
 
     def learn(
         self: SelfBDPI,
@@ -567,36 +435,9 @@ class BDPI(OffPolicyAlgorithm):
         )
 
     def _excluded_save_params(self) -> list[str]:
-        # _last_advice is saved with _last_obs, so that load(force_reset=False) continues the env
-        excluded = [*super()._excluded_save_params(), "actor_lr_schedule", "_advise", "_strict_advisor"]
-        if not is_spec(self.advisor):
-            excluded.append("advisor")  # a Python object: saved as a description (unsaved_advisor)
-        return excluded
-
-    @classmethod
-    def load(  # type: ignore[override]
-        cls: type[SelfBDPI],
-        path: Any,
-        env: GymEnv | None = None,
-        device: th.device | str = "auto",
-        custom_objects: dict[str, Any] | None = None,
-        print_system_info: bool = False,
-        force_reset: bool = True,
-        **kwargs: Any,
-    ) -> SelfBDPI:
-        model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
-        if "advisor" in kwargs:  # the saved advice came from the saved advisor: the env restarts
-            model._last_advice = None
-        return model
-
-    def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
-        unsaved = self.unsaved_advisor
-        if self.advisor is not None and not is_spec(self.advisor):
-            self.unsaved_advisor = f"{type(self.advisor).__name__} object"
-        try:
-            super().save(path, exclude, include)
-        finally:
-            self.unsaved_advisor = unsaved
+        # The transfer object is saved: the advisor's spec (or what it was) and the advice of
+        # _last_obs, so that load(force_reset=False) continues the episode. The fits are rebuilt.
+        return [*super()._excluded_save_params(), "actor_lr_schedule", "fits"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "policy.actor_optimizer", "policy.critic_optimizer"], []
@@ -626,6 +467,8 @@ def _check_arguments(**kwargs: Any) -> None:
         )
     if kwargs["actor_update"] not in ACTOR_UPDATES:
         raise ValueError(f"actor_update must be one of {ACTOR_UPDATES}, got {kwargs['actor_update']!r}")
+    if kwargs["backend"] not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {kwargs['backend']!r}")
     for name in ("critic_alpha", "actor_lambda"):
         value = kwargs[name]
         if not 0.0 < float(value) <= 1.0:
@@ -640,8 +483,3 @@ def _check_arguments(**kwargs: Any) -> None:
             "Set the number of critics with BDPI(n_critics=...), not policy_kwargs['n_critics'] "
             f"(got n_critics={kwargs['n_critics']} and policy_kwargs n_critics={policy_kwargs['n_critics']})"
         )
-
-
-def _rows(obs: Any, rows: slice) -> Any:
-    """Rows of a batch of (preprocessed) observations, a tensor or a dict of tensors."""
-    return {key: value[rows] for key, value in obs.items()} if isinstance(obs, dict) else obs[rows]

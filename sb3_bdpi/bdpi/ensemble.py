@@ -14,7 +14,6 @@ gradients (see docs/benchmarks.md).
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import torch as th
 from torch import nn
@@ -30,9 +29,6 @@ class EnsembleLinear(nn.Module):
 
     ``weight[i]`` is member i's ``nn.Linear`` weight (out, in); ``bias[i]`` its bias as a column.
     """
-
-    # Version 2: weight (n, out, in) and bias (n, out, 1); version 1 stored (n, in, out), (n, 1, out)
-    _version = 2
 
     def __init__(self, n_members: int, in_features: int, out_features: int) -> None:
         super().__init__()
@@ -51,16 +47,6 @@ class EnsembleLinear(nn.Module):
 
     def forward(self, x_t: th.Tensor) -> th.Tensor:
         return th.baddbmm(self.bias, self.weight, x_t)
-
-    def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str, local_metadata: dict, *args: Any) -> None:
-        # Files saved before version 2 hold the transposed layout: convert rather than misread
-        # (a square hidden layer would otherwise load silently transposed). A state dict without
-        # metadata (e.g. a plain dict copy) is taken to be current.
-        if local_metadata.get("version", self._version) < 2:
-            for name in ("weight", "bias"):
-                if prefix + name in state_dict:
-                    state_dict[prefix + name] = state_dict[prefix + name].transpose(1, 2).contiguous()
-        super()._load_from_state_dict(state_dict, prefix, local_metadata, *args)
 
     def extra_repr(self) -> str:
         return f"n_members={self.n_members}, in_features={self.in_features}, out_features={self.out_features}"
@@ -88,6 +74,7 @@ class EnsembleMLP(nn.Module):
         sizes = [in_features, *net_arch, out_features]
         self.layers = nn.ModuleList(EnsembleLinear(n_members, i, o) for i, o in zip(sizes[:-1], sizes[1:]))
         self.activation = activation_fn()
+        self.native = False  # forwards through the C++ kernels where they apply (set by BDPI's backend)
 
     @property
     def params(self) -> list[Layer]:
@@ -95,7 +82,7 @@ class EnsembleMLP(nn.Module):
 
     def forward(self, x: th.Tensor) -> th.Tensor:
         """(n, batch, in) -> (n, batch, out)."""
-        out = native.forward(self.params, self.activation, x)  # one C++ pass, where it applies
+        out = native.forward(self.params, self.activation, x) if self.native else None  # one C++ pass
         if out is not None:
             return out
         # The output is small (a few actions): a contiguous copy keeps later reductions over
@@ -137,7 +124,9 @@ def stacked_forward(x: th.Tensor, mlps: list[EnsembleMLP]) -> th.Tensor:
     """
     k, n = len(mlps), x.shape[0]
     out = x.new_empty((k, *x.shape[:-1], mlps[0].layers[-1].out_features))
-    if all(native.forward(mlp.params, mlp.activation, x, out=out[i]) is not None for i, mlp in enumerate(mlps)):
+    if all(mlp.native for mlp in mlps) and all(
+        native.forward(mlp.params, mlp.activation, x, out=out[i]) is not None for i, mlp in enumerate(mlps)
+    ):
         return out
     params = [
         (th.cat([mlp.layers[i].weight for mlp in mlps]), th.cat([mlp.layers[i].bias for mlp in mlps]))

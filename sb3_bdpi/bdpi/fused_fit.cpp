@@ -1,25 +1,33 @@
 // BDPI's two regressions for one-hidden-layer MLPs, fused into one pass per chunk of samples (CPU).
 //
 // Every env step BDPI fits the Q^A of all critics (Eq. 2) and the actor (Eq. 4-5) for 20
-// epochs each. Written as tensor operations (sb3_bdpi/bdpi/regression.py), each epoch makes
-// about nine passes over a hidden-layer-sized tensor and about forty small kernel calls. Here,
-// for a chunk of 256 samples, the forward pass computes each sample's hidden vector in
-// registers (one store, into an L2-sized chunk buffer), the output gradients follow, and the
-// backward pass runs hidden block by hidden block over the chunk, so that the gradient
+// epochs each. The reference of both fits is sb3_bdpi/bdpi/fits.py (PyTorchFits: autograd and
+// Adam's step). Here, for a chunk of 256 samples, the forward pass computes each sample's hidden
+// vector in registers (one store, into an L2-sized chunk buffer), the output gradients follow,
+// and the backward pass runs hidden block by hidden block over the chunk, so that the gradient
 // accumulators of a block stay in registers. Adam (torch's formula) steps after each epoch, on
 // the network and its moments packed once per fit and written back to torch's tensors at its end.
 //
-//  - bdpi_fit_ensemble: N independent networks, each its MSE on its own batch. The members are
-//    independent, so a thread fits its share of members for all epochs without synchronising.
-//  - bdpi_fit_softmax: one network, MSE between softmax(logits) and a target distribution
-//    (the actor). Threads split the batch; per epoch they meet twice to sum gradients and step.
+//  - bdpi_fit_ensemble: N independent networks, each its MSE on its own batch (the critics).
+//    The members are independent, so a thread fits its share of members for all epochs
+//    without synchronising.
 //  - bdpi_fit_cpi: the actor's whole CPI update, critic after critic: each critic's targets
 //    made from the actor as the previous fits left it, in the first epoch's forward pass.
+//    Threads split the batch; per epoch they meet twice to sum gradients and step.
 //  - bdpi_forward: outputs (or softmax probabilities) of N networks, no gradients.
+//
+// Formulas repeated from Python, each tested against it on the same batch (tests/test_native.py):
+//  - the critic loss, fits.critic_loss ............................ SquaredError
+//  - the actor loss, fits.actor_loss .............................. SoftmaxSquaredError
+//  - the actor's probabilities, policies.bounded_logits + softmax ... softmax_chunk
+//  - the flush of tiny actor gradients, policies.GRADIENT_FLUSH ..... SoftmaxSquaredError
+//  - the CPI target (Eq. 4-5), targets.actor_target and cpi_weights . CpiTarget
+//  - policy shaping (Eq. 3), targets.policy_shaping ................. CpiTarget
+//  - Adam, torch.optim.Adam ....................................... adam_step
 //
 // Layouts are nn.Linear's: w1 (H, I), b1 (H), w2 (A, H), b2 (A), per member for an ensemble.
 // Inputs and targets are batch-major: x (..., B, I), target (..., B, A).
-// The loss returned is that of the last epoch, before its step, as regression.py computes it.
+// The loss returned is that of the last epoch, before its step, as fits.py computes it.
 
 #include <algorithm>
 #include <atomic>
@@ -38,8 +46,8 @@
 
 namespace {
 
-constexpr float kLogitRange = 40.0f;     // regression.LOGIT_RANGE
-constexpr float kGradientFlush = 1e-20f;  // regression.GRADIENT_FLUSH
+constexpr float kLogitRange = 40.0f;     // policies.LOGIT_RANGE
+constexpr float kGradientFlush = 1e-20f;  // policies.GRADIENT_FLUSH
 
 struct Shape {
   int in, hidden, out;
@@ -371,7 +379,7 @@ double samples_pass(const Packed& net, const float* x, int n, bool relu, Scratch
   return squared_error;
 }
 
-// softmax(bounded logits) of n samples' logits z (n, A) into k.probs, as regression.py's
+// softmax(bounded logits) of n samples' logits z (n, A) into k.probs, as policies.Actor's
 // bounded_logits and torch.softmax compute it; the chunk's exponentials at once, in vectors
 inline float* softmax_chunk(const float* z, int n, int A, Scratch& k) {
   float* p = reinterpret_cast<float*>(k.probs.data());  // also written as vectors below
@@ -391,7 +399,7 @@ inline float* softmax_chunk(const float* z, int n, int A, Scratch& k) {
   return p;
 }
 
-// Squared error of the critic's outputs; e <- scale (e - t)
+// Squared error of the critic's outputs (fits.critic_loss); e <- scale (e - t), its gradient
 struct SquaredError {
   const float* targets;  // (B, out)
   int n_out;
@@ -439,8 +447,9 @@ struct CpiTarget {
   }
 };
 
-// Squared error of softmax(bounded logits); logits <- its gradient, as
-// regression.SoftmaxRegression._output_gradient computes it. With `cpi`, the targets are first
+// Squared error of softmax(bounded logits) (fits.actor_loss); logits <- its gradient, as autograd
+// computes it through policies.Actor (gradients below policies.GRADIENT_FLUSH flushed to zero,
+// none where the bound of policies.bounded_logits holds). With `cpi`, the targets are first
 // made from these very probabilities (the first epoch of a CPI fit: its forward pass is the
 // one the target needs).
 struct SoftmaxSquaredError {
@@ -596,7 +605,7 @@ double fit_softmax_groups(int n_groups, const Shape& s, int batch, const float* 
 extern "C" {
 
 
-int bdpi_fused_fit_version() { return 3; }
+int bdpi_fused_fit_version() { return 4; }
 
 // 1 if built with fused multiply-adds (tanh within 5 ulps; 7 without)
 int bdpi_fused_fit_fma() {
@@ -680,18 +689,6 @@ double bdpi_fit_ensemble(int n_members, int n_in, int n_hidden, int n_out, int b
   double total = 0.0;
   for (double loss : losses) total += loss;
   return total;
-}
-
-// Fit one network so that softmax(network(x)) approaches target (rows: distributions), for
-// `epochs` Adam steps. Returns the MSE of the last epoch; -1 if n_in or n_out is too large.
-double bdpi_fit_softmax(int n_in, int n_hidden, int n_out, int batch, const float* x, const float* target,
-                        float** params, float** grads, float** exp_avg, float** exp_avg_sq, int epochs, double step,
-                        double lr, double beta1, double beta2, double eps, double weight_decay, int relu,
-                        int n_threads) {
-  if (n_in > kMaxDims || n_out > kMaxDims) return -1.0;
-  const Adam adam{lr, beta1, beta2, eps, weight_decay};
-  return fit_softmax_groups(1, Shape{n_in, n_hidden, n_out}, batch, x, const_cast<float*>(target) /* read only */, nullptr, params,
-                            grads, exp_avg, exp_avg_sq, epochs, step, adam, relu != 0, n_threads);
 }
 
 // The actor's CPI update (Eq. 4-5) towards n_groups critics, one after the other: group g's

@@ -1,22 +1,24 @@
-"""BDPI's regressions and forwards in C++, for one-hidden-layer MLPs on the CPU.
+"""BDPI's regressions and forwards in C++, for one-hidden-layer MLPs on the CPU: the fast path.
 
-:mod:`sb3_bdpi.bdpi.regression` writes a fit as tensor operations: each epoch makes about nine
-passes over a hidden-layer-sized tensor and some forty kernel calls, which bounds training
-at the seed paper's settings to ~30 env steps/s on a 2-core CPU. ``fused_fit.cpp`` computes the
-same loss, gradients and Adam step in one pass over each chunk of samples, with the weights
-and the gradient accumulators in registers and L1 cache, and computes the evaluation forwards
-the same way (docs/benchmarks.md has the figures).
+:class:`sb3_bdpi.bdpi.fits.PyTorchFits` is the reference of these fits (autograd, Adam's
+``step()``); ``fused_fit.cpp`` computes the same loss, gradients and Adam step in one pass over
+each chunk of samples, with the weights and the gradient accumulators in registers and L1
+cache, and the evaluation forwards the same way (docs/benchmarks.md has the figures).
+``tests/test_native.py`` checks every formula the kernel repeats against the Python one.
 
-The source is compiled on first use with the system's C++ compiler (``$CXX``, else ``c++``,
-``g++`` or ``clang++``; a few seconds) into ``$XDG_CACHE_HOME/sb3_bdpi`` (default ``~/.cache/sb3_bdpi``),
-one file per source, compiler and CPU, and loaded with :mod:`ctypes`. Without a compiler, or
-with ``SB3_BDPI_NATIVE=0``, BDPI trains with the PyTorch implementation; the results agree to
-float32 rounding (``tests/test_native.py``).
+The source is compiled at an explicit moment: the first ``learn()`` of a model with
+``backend="auto"`` or ``"native"`` (one line on stderr while it compiles, a few seconds), or
+``python -m sb3_bdpi.build`` beforehand. ``predict()`` never compiles: a loaded model computes
+with PyTorch until it trains. The library goes to ``$XDG_CACHE_HOME/sb3_bdpi`` (default
+``~/.cache/sb3_bdpi``), one file per source, compiler, flags and CPU (``-march=native``: a
+machine with another CPU builds its own), loaded with :mod:`ctypes`. Without a compiler BDPI
+trains with the reference and says so once.
 
-The fused path covers what the shipped settings use: float32 CPU tensors, one hidden layer,
+The fast path covers what the shipped settings use: float32 CPU tensors, one hidden layer,
 Tanh or ReLU, a features extractor without parameters (e.g. ``Flatten``), and
-``torch.optim.Adam`` (plain, as BDPI's policies create it). :func:`fit_ensemble`,
-:func:`fit_softmax` and :func:`fit_cpi` return ``None`` for anything else, and the caller falls back.
+``torch.optim.Adam`` (plain, as BDPI's policies create it); :func:`unsupported` names what it
+does not cover. :func:`fit_ensemble` and :func:`fit_cpi` return ``None`` where they do not apply
+(nothing is changed then), and the caller runs the reference.
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ from torch import nn
 Layer = tuple[th.Tensor, th.Tensor]  # as in sb3_bdpi.bdpi.ensemble, which uses this module
 
 SOURCE = Path(__file__).with_name("fused_fit.cpp")
-VERSION = 3  # bdpi_fused_fit_version() of the source this module calls
+VERSION = 4  # bdpi_fused_fit_version() of the source this module calls
 # The translation unit is compiled with -ffast-math but keeps NaN and infinities (so NaN inputs
 # give NaN outputs, as in torch) and the order of its sums: reassociated, the chains of
 # multiply-adds of the forward pass became trees of multiplies and adds (~5% slower; the source
@@ -60,10 +62,6 @@ TUNING_FLAGS = ["-march=native", "-mprefer-vector-width=512"]
 MAX_DIMS = 64  # inputs and outputs at most (kMaxDims in fused_fit.cpp)
 BUILD_TIMEOUT_S = 300
 _ACTIVATIONS = {nn.Tanh: 0, nn.ReLU: 1}  # the kernel's `relu` flag
-
-
-def enabled() -> bool:
-    return os.environ.get("SB3_BDPI_NATIVE", "1") != "0"
 
 
 def _compiler() -> str | None:
@@ -123,6 +121,7 @@ def _load(compiler: str) -> ctypes.CDLL:
 
 
 def _compile(compiler: str, compile_flags: list[str], link_flags: list[str], library: Path) -> None:
+    print(f"sb3_bdpi: compiling BDPI's C++ kernels for this CPU, once (a few seconds): {library}", file=sys.stderr)
     library.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=library.parent) as tmp:
         obj, built = Path(tmp) / "fused_fit.o", Path(tmp) / "fused_fit.so"
@@ -136,20 +135,30 @@ def _compile(compiler: str, compile_flags: list[str], link_flags: list[str], lib
         os.replace(built, library)  # atomic: concurrent processes never load a half-written file
 
 
+_unavailable: list[str] = []  # why library() returned None
+
+
+def unavailable_reason() -> str:
+    return _unavailable[0] if _unavailable else "not tried yet"
+
+
 @lru_cache(maxsize=1)
 def library() -> ctypes.CDLL | None:
-    """The compiled kernels, or None (disabled, no compiler, or the build failed: a warning)."""
-    if not enabled() or sys.platform == "win32":
-        return None
-    compiler = _compiler()
+    """The compiled kernels (built now if this CPU has none yet), or None with a warning (no
+    compiler, or the build failed): BDPI trains with the PyTorch reference then."""
+    _unavailable.clear()
+    compiler = _compiler() if sys.platform != "win32" else None
     if compiler is None:
-        return None
-    try:
-        lib = _load(compiler)
-    except (OSError, RuntimeError, subprocess.SubprocessError) as error:
+        _unavailable.append("no C++ compiler found: install g++ or set $CXX")
+    else:
+        try:
+            lib = _load(compiler)
+        except (OSError, RuntimeError, subprocess.SubprocessError) as error:
+            _unavailable.append(f"the build failed: {error}")
+    if _unavailable:
         warnings.warn(
-            f"sb3_bdpi: the fused CPU kernels are unavailable ({error}); training uses the PyTorch "
-            "implementation (slower, same results). Set SB3_BDPI_NATIVE=0 to silence this.",
+            f"sb3_bdpi: the C++ kernels are unavailable ({_unavailable[0]}); BDPI trains with the "
+            "PyTorch reference (slower, same results). backend='pytorch' chooses it without this warning.",
             RuntimeWarning,
             stacklevel=2,
         )
@@ -157,11 +166,10 @@ def library() -> ctypes.CDLL | None:
     pointers = ctypes.POINTER(ctypes.c_void_p)
     common = [pointers] * 4 + [ctypes.c_int, ctypes.c_double] + [ctypes.c_double] * 5 + [ctypes.c_int] * 2
     lib.bdpi_fit_ensemble.argtypes = [ctypes.c_int] * 5 + [ctypes.c_void_p] * 2 + common
-    lib.bdpi_fit_softmax.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 2 + common
     lib.bdpi_fit_cpi.argtypes = (
         [ctypes.c_int] * 5 + [ctypes.c_void_p] * 3 + [ctypes.c_double] * 3 + [ctypes.c_void_p] + common
     )
-    lib.bdpi_fit_ensemble.restype = lib.bdpi_fit_softmax.restype = lib.bdpi_fit_cpi.restype = ctypes.c_double
+    lib.bdpi_fit_ensemble.restype = lib.bdpi_fit_cpi.restype = ctypes.c_double
     lib.bdpi_forward.argtypes = [ctypes.c_int] * 5 + [ctypes.c_void_p, pointers, ctypes.c_void_p] + [ctypes.c_int] * 3
     lib.bdpi_forward.restype = ctypes.c_int
     return lib
@@ -176,14 +184,14 @@ def forward(
         x (N, B, in); or one MLP's ``nn.Linear`` layers on inputs x (B, in)
     :param out: where to write the outputs, x.shape[:-1] + (out,), contiguous; else a new tensor
     :param softmax: return softmax(bounded logits), as the actor does
-        (:func:`sb3_bdpi.bdpi.regression.bounded_logits`)
+        (:func:`sb3_bdpi.bdpi.policies.bounded_logits`)
     :return: the outputs, or None if not covered (autograd is recording, another activation,
         device, dtype or depth): the caller computes them with tensor operations then
     """
     if not _covered(params, activation, x):
         return None
     x = x.contiguous()
-    lib = library() if enabled() else None
+    lib = library()
     if lib is None:
         return None
     tensors = [p for layer in params for p in layer]
@@ -225,23 +233,6 @@ def fit_ensemble(
         (nothing was changed then)
     """
     return _fit("bdpi_fit_ensemble", params, activation, x, target, optimizer, epochs)
-
-
-def fit_softmax(
-    params: list[Layer],
-    activation: nn.Module,
-    x: th.Tensor,
-    target: th.Tensor,
-    optimizer: th.optim.Optimizer,
-    epochs: int,
-) -> float | None:
-    """Fit softmax(MLP(x)) to target distributions (MSE) for ``epochs`` Adam steps, in place.
-
-    :param params: the MLP's two ``nn.Linear`` layers, weights (out, in), biases (out,)
-    :param x: inputs (B, in); ``target``: (B, out), rows summing to one
-    :return: the MSE in the last epoch, or None if the fit is not covered
-    """
-    return _fit("bdpi_fit_softmax", params, activation, x, target, optimizer, epochs)
 
 
 def fit_cpi(
@@ -321,7 +312,7 @@ def _fit(
     moments = [s[name] for s in states for name in ("exp_avg", "exp_avg_sq")]
     if any(t.device.type != "cpu" or t.dtype != th.float32 or not t.is_contiguous() for t in moments):
         return None
-    lib = library() if enabled() else None
+    lib = library()
     if lib is None:
         return None
     step = float(states[0]["step"])
@@ -360,6 +351,34 @@ def _fit(
     return loss
 
 
+def unsupported(
+    params: list[Layer], activation: nn.Module, features_extractor: nn.Module, optimizer: th.optim.Optimizer
+) -> str | None:
+    """Why the kernels do not cover fitting this network, or None if they do. What they need:
+    one hidden layer (two Linear layers), Tanh or ReLU, at most MAX_DIMS inputs and outputs, a
+    features extractor without parameters, float32 CPU tensors, and a plain Adam."""
+    if len(params) != 2:
+        return f"{len(params) - 1} hidden layers (the kernels fit one)"
+    if type(activation) not in _ACTIVATIONS:
+        return f"activation {type(activation).__name__} (the kernels have Tanh and ReLU)"
+    (w1, _), (w2, _) = params
+    if max(w1.shape[-1], w2.shape[-2]) > MAX_DIMS:
+        return f"{w1.shape[-1]} features and {w2.shape[-2]} outputs (the kernels take at most {MAX_DIMS} each)"
+    if any(p.requires_grad for p in features_extractor.parameters()):
+        return f"a features extractor with parameters ({type(features_extractor).__name__})"
+    if any(t.device.type != "cpu" or t.dtype != th.float32 for layer in params for t in layer):
+        return f"{w1.dtype} tensors on {w1.device} (the kernels take float32 on the CPU)"
+    if type(optimizer) is not th.optim.Adam or _adam_options_unsupported(optimizer):
+        return f"optimizer {type(optimizer).__name__} with {optimizer.defaults} (the kernels step a plain Adam)"
+    return None
+
+
+def _adam_options_unsupported(optimizer: th.optim.Optimizer) -> bool:
+    group = optimizer.param_groups[0]
+    flags = ("amsgrad", "maximize", "differentiable", "capturable", "decoupled_weight_decay")
+    return len(optimizer.param_groups) != 1 or any(group.get(flag) for flag in flags)
+
+
 def _covered(params: list[Layer], activation: nn.Module, x: th.Tensor, target: th.Tensor | None = None) -> bool:
     """Whether the kernels compute this case: two layers of matching shapes, Tanh or ReLU,
     float32 CPU tensors, for a forward (no ``target``) nothing for autograd to record, and no
@@ -396,13 +415,9 @@ def _is_functorch(x: th.Tensor) -> bool:
 def _adam_options(optimizer: th.optim.Optimizer, tensors: list[th.Tensor]) -> tuple[float, ...] | None:
     """(lr, beta1, beta2, eps, weight_decay) if ``optimizer`` is a plain Adam holding a state
     for every tensor, all at the same step (tensors fitted together); None otherwise."""
-    if type(optimizer) is not th.optim.Adam or len(optimizer.param_groups) != 1:
+    if type(optimizer) is not th.optim.Adam or _adam_options_unsupported(optimizer):
         return None
     group = optimizer.param_groups[0]
-    if any(
-        group.get(flag) for flag in ("amsgrad", "maximize", "differentiable", "capturable", "decoupled_weight_decay")
-    ):
-        return None
     if isinstance(group["lr"], th.Tensor) or any(isinstance(beta, th.Tensor) for beta in group["betas"]):
         return None
     members = {id(p) for p in group["params"]}

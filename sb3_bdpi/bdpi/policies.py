@@ -20,12 +20,33 @@ from torch import nn
 
 from sb3_bdpi.bdpi import native
 from sb3_bdpi.bdpi.ensemble import EnsembleMLP, Layer, mlp_t, stacked_forward
-from sb3_bdpi.bdpi.regression import bounded_logits
+
+# The actor's logits stay within this range of their maximum: probabilities >= e^-40 / |A|
+LOGIT_RANGE = 40.0
+# Gradients of the actor's logits below this are zeroed: their products would reach float32's
+# denormal range (Adam squares them), and they move no weight at a learning rate of ~1e-4
+GRADIENT_FLUSH = 1e-20
+
+
+def bounded_logits(logits_t: th.Tensor) -> th.Tensor:
+    """Logits (|A|, n) raised to at least ``max - LOGIT_RANGE``; the bound is a constant.
+
+    BDPI's CPI target shrinks the probability of a non-greedy action geometrically, as
+    (1 - lambda)^k: after ~1,700 updates it falls below float32's smallest normal number
+    (1.2e-38), and arithmetic on such denormal numbers is ~90x slower on x86 CPUs (a training
+    run slowed from 15 to 2 env steps/s). Probabilities stay at least 4e-18 / |A|, which no
+    sampling can tell from zero.
+    """
+    return th.maximum(logits_t, (logits_t.amax(dim=0, keepdim=True) - LOGIT_RANGE).detach())
+
+
+def _flush_tiny(grad: th.Tensor) -> th.Tensor:
+    return grad.masked_fill(grad.abs() < GRADIENT_FLUSH, 0.0)
 
 
 class Actor(nn.Module):
     """The policy pi(a|s): features extractor, MLP, softmax (of logits bounded to 40 below their
-    maximum, see :func:`sb3_bdpi.bdpi.regression.bounded_logits`)."""
+    maximum, see :func:`bounded_logits`)."""
 
     def __init__(
         self,
@@ -38,6 +59,7 @@ class Actor(nn.Module):
         self.features_extractor = features_extractor
         self.logits = nn.Sequential(*create_mlp(features_extractor.features_dim, n_actions, net_arch, activation_fn))
         self.activation = activation_fn()
+        self.native = False  # forwards through the C++ kernels where they apply (set by BDPI's backend)
 
     @property
     def params(self) -> list[Layer]:
@@ -45,22 +67,25 @@ class Actor(nn.Module):
         return [(layer.weight, layer.bias) for layer in self.logits if isinstance(layer, nn.Linear)]
 
     def forward(self, features: th.Tensor) -> th.Tensor:
-        probs = native.forward(self.params, self.activation, features, softmax=True)  # one C++ pass, where it applies
-        if probs is not None:
+        probs = native.forward(self.params, self.activation, features, softmax=True) if self.native else None
+        if probs is not None:  # one C++ pass
             return probs
         # Feature-major, (|A|, n): PyTorch's CPU softmax over a short last dimension (a handful
         # of actions) costs ~20x more than over a long leading one
-        logits_t = bounded_logits(mlp_t(features.t(), self.params, self.activation))
-        return th.softmax(logits_t, dim=0).t().contiguous()
+        logits_t = mlp_t(features.t(), self.params, self.activation)
+        if logits_t.requires_grad:
+            logits_t.register_hook(_flush_tiny)
+        return th.softmax(bounded_logits(logits_t), dim=0).t().contiguous()
 
 
 class CriticEnsemble(nn.Module):
     """N_c critics, each a pair of Q-functions Q^A_i and Q^B_i.
 
     The two Q-functions of every critic live in two "slots", each slot an :class:`EnsembleMLP`
-    holding one Q-function of every critic. ``a_slot`` says which slot currently plays Q^A;
-    BDPI swaps the roles of all critics at once, so a swap is a flip of that index, and the
-    parameters (with their optimizer state) never move. Only Q^A is ever trained, so the
+    holding one Q-function of every critic. ``a_slot`` (0. or 1., a float buffer like every
+    entry of the state dict) says which slot currently plays Q^A; BDPI swaps the roles of all
+    critics at once, so a swap is a flip of that index, and the parameters (with their optimizer
+    state) never move. Only Q^A is ever trained, so the
     parameters of the B slot receive no gradient and the optimizer leaves them untouched.
 
     The features extractor is shared by all critics (for MLP inputs it has no parameters).
@@ -81,11 +106,11 @@ class CriticEnsemble(nn.Module):
         self.slots = nn.ModuleList(
             EnsembleMLP(n_critics, features_dim, n_actions, net_arch, activation_fn) for _ in range(2)
         )
-        self.register_buffer("a_slot", th.zeros((), dtype=th.long))
+        self.register_buffer("a_slot", th.zeros(()))
 
     def swap(self) -> None:
         """Swap Q^A and Q^B of every critic."""
-        self.a_slot.fill_(1 - int(self.a_slot))
+        self.a_slot.fill_(1.0 - float(self.a_slot))
 
     @property
     def q_a(self) -> EnsembleMLP:
@@ -217,6 +242,12 @@ class BDPIPolicy(BasePolicy):
     def action_probabilities(self, obs: PyTorchObs, preprocessed: bool = False) -> th.Tensor:
         """pi(.|s) for a batch of observations: (n, |A|)."""
         return self.actor(self.actor.features_extractor(obs if preprocessed else self.preprocess(obs)))
+
+    def use_native_forward(self, enabled: bool) -> None:
+        """Compute the networks' forwards (no gradient) with the C++ kernels where they apply."""
+        self.actor.native = enabled
+        for slot in self.critic.slots:
+            slot.native = enabled
 
     def critic_features(self, obs: PyTorchObs, preprocessed: bool = False) -> th.Tensor:
         """Features of the critics' shared extractor, reshaped to one batch per critic: (N_c, B, F)."""

@@ -98,6 +98,8 @@ def load_policy(path: str, device: str | th.device = "cpu") -> BasePolicy:
     if data is None or "policy_class" not in data or "policy" not in params:
         raise ValueError(f"{path!r} is not a saved Stable-Baselines3 model (no policy in the file)")
     policy_kwargs = dict(data.get("policy_kwargs") or {})
+    if "n_critics" in data and "n_critics" not in policy_kwargs:  # BDPI keeps it out of policy_kwargs
+        policy_kwargs["n_critics"] = data["n_critics"]
     policy = data["policy_class"](data["observation_space"], data["action_space"], lambda _: 0.0, **policy_kwargs)
     policy.load_state_dict(params["policy"])
     return policy.to(device).eval()

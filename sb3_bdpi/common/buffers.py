@@ -4,16 +4,40 @@ Learning-time transfer needs the advisor's probabilities for the *replayed* stat
 computed once, when the state is acted in (the advisor is fixed), and stored next to the
 transition at the same (position, env) index, so they stay aligned across episode boundaries
 and vectorized envs, and are saved with ``save_replay_buffer``.
+
+``add()`` keeps SB3's contract: without advice (no advisor, a buffer filled by hand) the advice
+stored is uniform, which changes nothing in BDPI's update. With an advisor, pass
+``add(..., advice=...)``, or ``stage_advice()`` before SB3's own ``add()`` call (what BDPI does
+while it collects). ``sample()`` returns SB3's samples with an ``advice`` field.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch as th
 from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
+from stable_baselines3.common.type_aliases import TensorDict
 from stable_baselines3.common.vec_env import VecNormalize
+
+
+class AdvisedReplayBufferSamples(NamedTuple):
+    observations: th.Tensor
+    actions: th.Tensor
+    next_observations: th.Tensor
+    dones: th.Tensor
+    rewards: th.Tensor
+    advice: th.Tensor  # pi_src of each sampled state, (batch, n_actions)
+
+
+class AdvisedDictReplayBufferSamples(NamedTuple):
+    observations: TensorDict
+    actions: th.Tensor
+    next_observations: TensorDict
+    dones: th.Tensor
+    rewards: th.Tensor
+    advice: th.Tensor
 
 
 class _AdviceStorage:
@@ -25,37 +49,52 @@ class _AdviceStorage:
         n_actions = int(self.action_space.n)  # type: ignore[attr-defined]
         self.advice = np.zeros((self.buffer_size, self.n_envs, n_actions), dtype=np.float32)  # type: ignore[attr-defined]
         self._staged_advice: np.ndarray | None = None
-        self._sampled_advice: np.ndarray | None = None
+
+    @property
+    def n_actions(self) -> int:
+        return self.advice.shape[-1]
 
     def stage_advice(self, advice: np.ndarray) -> None:
-        """Give the advice of the states acted in, (n_envs, n_actions), for the next ``add``."""
+        """Give the advice of the states acted in, (n_envs, n_actions), for the next ``add()``
+        called without ``advice`` (SB3's collection loop calls ``add()`` itself)."""
         self._staged_advice = np.array(advice, dtype=np.float32)
 
-    def add(self, *args: Any, **kwargs: Any) -> None:
-        if self._staged_advice is None:
-            raise RuntimeError("stage_advice() must be called before each add(): the advice of the state acted in")
-        self.advice[self.pos] = self._staged_advice  # type: ignore[attr-defined]
-        self._staged_advice = None
-        super().add(*args, **kwargs)  # type: ignore[misc]
+    def add(
+        self,
+        obs: Any,
+        next_obs: Any,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+        advice: np.ndarray | None = None,
+    ) -> None:
+        """SB3's ``add()``; ``advice``: pi_src of the states ``obs``, (n_envs, n_actions), or None
+        (the advice staged by :meth:`stage_advice`, else uniform)."""
+        self._store_advice(advice)
+        super().add(obs, next_obs, action, reward, done, infos)  # type: ignore[misc]
 
-    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> Any:
-        # SB3 draws the env index of each sample as its first random call: draw the same
-        # indices here, then let SB3 draw them again from the same generator state.
-        state = np.random.get_state()
-        env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))  # type: ignore[attr-defined]
-        np.random.set_state(state)
-        self._sampled_advice = self.advice[batch_inds, env_indices]
-        return super()._get_samples(batch_inds, env)  # type: ignore[misc]
+    def _store_advice(self, advice: np.ndarray | None) -> None:
+        if advice is None:
+            advice, self._staged_advice = self._staged_advice, None
+        if advice is None:  # no advisor: uniform advice, which leaves BDPI's update unchanged
+            self.advice[self.pos] = 1.0 / self.n_actions  # type: ignore[attr-defined]
+            return
+        advice = np.asarray(advice, dtype=np.float32).reshape(self.n_envs, self.n_actions)  # type: ignore[attr-defined]
+        self.advice[self.pos] = advice  # type: ignore[attr-defined]
+
+    def _sample_rows(self, batch_inds: np.ndarray) -> np.ndarray:
+        # The env of each sample, drawn as SB3 draws it, so that seeded runs sample the same rows
+        return np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))  # type: ignore[attr-defined]
+
+    def _dones(self, rows: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        # Time-limit truncations (timeouts) bootstrap: only true terminations are done
+        return (self.dones[rows] * (1 - self.timeouts[rows])).reshape(-1, 1)  # type: ignore[attr-defined]
 
     def to_torch(self, array: np.ndarray, copy: bool = True) -> th.Tensor:
         # Every array sampling converts is a fresh result of fancy indexing: SB3's extra copy
         # would only double the cost (4x for 4,096 camera frames per training step).
         return th.as_tensor(array, device=self.device)  # type: ignore[attr-defined]
-
-    def sample_with_advice(self, batch_size: int, env: VecNormalize | None = None) -> tuple[Any, th.Tensor]:
-        """Sample transitions, and the advice stored for each of their states: (batch_size, n_actions)."""
-        samples = self.sample(batch_size, env=env)  # type: ignore[attr-defined]
-        return samples, self.to_torch(self._sampled_advice)  # type: ignore[attr-defined]
 
 
 class AdvisedReplayBuffer(_AdviceStorage, ReplayBuffer):
@@ -65,6 +104,22 @@ class AdvisedReplayBuffer(_AdviceStorage, ReplayBuffer):
         super().__init__(*args, **kwargs)
         self._init_advice()
 
+    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> AdvisedReplayBufferSamples:  # type: ignore[override]
+        rows = (batch_inds, self._sample_rows(batch_inds))
+        if self.optimize_memory_usage:
+            next_obs = self.observations[(batch_inds + 1) % self.buffer_size, rows[1]]
+        else:
+            next_obs = self.next_observations[rows]
+        data = (
+            self._normalize_obs(self.observations[rows], env),
+            self.actions[rows],
+            self._normalize_obs(next_obs, env),
+            self._dones(rows),
+            self._normalize_reward(self.rewards[rows].reshape(-1, 1), env),
+            self.advice[rows],
+        )
+        return AdvisedReplayBufferSamples(*(self.to_torch(array) for array in data))  # type: ignore[arg-type]
+
 
 class AdvisedDictReplayBuffer(_AdviceStorage, DictReplayBuffer):
     """:class:`~stable_baselines3.common.buffers.DictReplayBuffer` that also stores the advice of each state."""
@@ -72,3 +127,19 @@ class AdvisedDictReplayBuffer(_AdviceStorage, DictReplayBuffer):
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self._init_advice()
+
+    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> AdvisedDictReplayBufferSamples:  # type: ignore[override]
+        rows = (batch_inds, self._sample_rows(batch_inds))
+
+        def observations(stored: dict[str, np.ndarray]) -> TensorDict:
+            normalized = self._normalize_obs({key: obs[rows] for key, obs in stored.items()}, env)
+            return {key: self.to_torch(obs) for key, obs in normalized.items()}  # type: ignore[union-attr]
+
+        return AdvisedDictReplayBufferSamples(
+            observations=observations(self.observations),
+            actions=self.to_torch(self.actions[rows]),
+            next_observations=observations(self.next_observations),
+            dones=self.to_torch(self._dones(rows)),
+            rewards=self.to_torch(self._normalize_reward(self.rewards[rows].reshape(-1, 1), env)),
+            advice=self.to_torch(self.advice[rows]),
+        )

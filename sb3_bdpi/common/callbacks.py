@@ -69,7 +69,7 @@ class AdvisedEvalCallback(EvalCallback):
     def _on_step(self) -> bool:
         evaluate_now = self.eval_freq > 0 and self.n_calls % self.eval_freq == 0
         continue_training = super()._on_step()
-        if evaluate_now and getattr(self.model, "_advise", None) is not None:
+        if evaluate_now and getattr(self.model, "has_advisor", False):
             if self.model.get_vec_normalize_env() is not None:
                 sync_envs_normalization(self.training_env, self.eval_env)
             returns, lengths = evaluate_advised_policy(

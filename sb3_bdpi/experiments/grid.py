@@ -350,6 +350,8 @@ def _run_on_cluster(pending: list[Job], address: str, shared: list[Path], progre
                 job = by_key[future.key]
                 if future.status == "finished":
                     progress("done", job, f"in {future.result():.0f} s")
+                elif future.status == "cancelled":  # by another client of the scheduler
+                    progress("failed", job, "cancelled on the cluster")
                 elif any(need in progress.failed for need in job.needs):
                     failed = [need.name for need in job.needs if need in progress.failed]
                     progress("not run", job, f"(needs {', '.join(failed)}, which failed)")

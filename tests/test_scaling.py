@@ -9,6 +9,7 @@ and fail instead under CI (``.ci/run`` installs them).
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import glob
 import json
@@ -232,13 +233,13 @@ def test_tuning_workers_share_one_study_on_postgresql(postgres, tmp_path):
 # --------------------------------------------------------------------------------------------
 # Dask distributed
 # --------------------------------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def dask_cluster(tmp_path_factory):
-    """The scheduler file of a local Dask cluster: a scheduler and 2 worker processes (nannies)."""
+@contextlib.contextmanager
+def local_cluster(folder: Path, n_workers: int, wrap: list[str] | None = None):
+    """A Dask scheduler and ``n_workers`` worker processes (under one nanny process each), on
+    127.0.0.1; yields the scheduler file. ``wrap`` goes before the worker command."""
     need_module("distributed")
     import distributed
 
-    folder = tmp_path_factory.mktemp("dask")
     scheduler_file = folder / "scheduler.json"
     quiet = {"stdout": subprocess.DEVNULL, "start_new_session": True}
     scheduler = subprocess.Popen(
@@ -253,18 +254,26 @@ def dask_cluster(tmp_path_factory):
         while not scheduler_file.is_file() and time.monotonic() < deadline:
             time.sleep(0.2)
         workers = subprocess.Popen(
-            [sys.executable, "-m", "distributed.cli.dask_worker", "--scheduler-file", str(scheduler_file)]
-            + ["--nworkers", "2", "--nthreads", "1", "--host", "127.0.0.1", "--no-dashboard"],
+            [*(wrap or []), sys.executable, "-m", "distributed.cli.dask_worker", "--scheduler-file"]
+            + [str(scheduler_file), "--nworkers", str(n_workers), "--nthreads", "1", "--host", "127.0.0.1"]
+            + ["--no-dashboard"],
             stderr=open(folder / "workers.log", "w"),
             **quiet,
         )
         with distributed.Client(scheduler_file=str(scheduler_file), timeout="30s") as client:
-            client.wait_for_workers(2, timeout=90)
+            client.wait_for_workers(n_workers, timeout=90)
         yield str(scheduler_file)
     finally:
         for process in (workers, scheduler):
             if process is not None:
                 stop_group(process)
+
+
+@pytest.fixture(scope="module")
+def dask_cluster(tmp_path_factory):
+    """The scheduler file of a local Dask cluster of 2 worker processes."""
+    with local_cluster(tmp_path_factory.mktemp("dask"), 2) as scheduler_file:
+        yield scheduler_file
 
 
 def children(pid: int) -> list[int]:
@@ -374,6 +383,23 @@ def test_cluster_check_finds_the_shared_folder_and_sb3_bdpi(dask_cluster, tmp_pa
     assert len(facts) == 2
     assert all(f["sb3_bdpi"] and f["host"] == socket.gethostname() for f in facts.values())
     assert list((tmp_path / "shared").iterdir()) == []  # the probe is cleaned up
+
+
+def test_cluster_check_names_a_worker_that_cannot_see_the_folder(tmp_path):
+    """A worker in a mount namespace of its own, with a tmpfs over the shared folder."""
+    unshare = shutil.which("unshare")
+    if os.geteuid() != 0 or unshare is None or subprocess.run([unshare, "-m", "true"]).returncode != 0:
+        pytest.skip("needs root and unshare(1) to hide a folder from a worker")
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    wrap = [unshare, "-m", "sh", "-c", f'mount -t tmpfs none "{shared}" && exec "$@"', "sh"]
+    with local_cluster(tmp_path, 1, wrap) as scheduler_file:
+        client = grid.connect(scheduler_file)
+        try:
+            with pytest.raises(RuntimeError, match=rf"the runs need {shared}, which 1 of 1 workers cannot see"):
+                grid.check_workers(client, shared)
+        finally:
+            client.close()
 
 
 # --------------------------------------------------------------------------------------------

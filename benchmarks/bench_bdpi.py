@@ -34,6 +34,7 @@ import sb3_bdpi  # noqa: F401  (first: it makes idle OpenMP threads sleep, which
 # isort: on
 import argparse
 import json
+import os
 import platform
 import statistics
 import subprocess
@@ -201,6 +202,14 @@ def one_run(name: str, steps: int) -> None:
     print(json.dumps({"rate": steps_per_second(model, steps)}))
 
 
+def cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as cpuinfo:
+            return next(line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name"))
+    except (OSError, StopIteration):
+        return platform.processor() or platform.machine()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--parts", nargs="+", default=["turns", "run", "side"], choices=["turns", "run", "side"])
@@ -215,7 +224,7 @@ def main() -> None:
         one_run(args.one_run, args.side_steps)
         return
     print(
-        f"machine: {platform.processor() or platform.machine()}, {th.get_num_threads()} torch threads, "
+        f"machine: {cpu_model()}, {os.cpu_count()} cores, {th.get_num_threads()} torch threads, "
         f"torch {th.__version__}, python {platform.python_version()}"
     )
     for name in args.settings:

@@ -387,3 +387,12 @@ def test_predict_never_builds_the_kernels(tmp_path, monkeypatch):
     loaded = BDPI.load(tmp_path / "model.zip")
     loaded.predict(np.zeros(4, dtype=np.float32))
     assert not built
+
+
+def test_build_command_builds_and_names_the_library():
+    import subprocess
+    import sys
+
+    result = subprocess.run([sys.executable, "-m", "sb3_bdpi.build"], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert "the C++ kernels are ready" in result.stdout and ".so" in result.stdout

@@ -169,7 +169,7 @@ def test_tuning_workers_share_one_study_on_postgresql(postgres, tmp_path):
     doomed = tuning_worker(postgres, logs, steps=1_000_000, trials=1)
     deadline = time.monotonic() + 120
     running: list = []
-    while not running and doomed.poll() is None and time.monotonic() < deadline:
+    while not (running and running[0].params) and doomed.poll() is None and time.monotonic() < deadline:
         time.sleep(0.5)
         try:
             study = optuna.load_study(study_name=STUDY, storage=postgres)
@@ -177,7 +177,7 @@ def test_tuning_workers_share_one_study_on_postgresql(postgres, tmp_path):
         except KeyError:  # no study yet
             pass
     assert running, (logs.parent.glob("worker-*.log"), "the first worker never started a trial")
-    time.sleep(2)  # a heartbeat or two
+    time.sleep(2)  # a heartbeat or two, and every parameter sampled
     os.killpg(doomed.pid, signal.SIGKILL)
     doomed.wait()
     killed = running[0]
@@ -192,7 +192,8 @@ def test_tuning_workers_share_one_study_on_postgresql(postgres, tmp_path):
     trials = optuna.load_study(study_name=STUDY, storage=postgres).get_trials()
     by_number = {t.number: t for t in trials}
     assert len(by_number) == len(trials) == 5  # 1 killed + 2 workers x 2 trials, numbered once each
-    assert by_number[killed.number].state == TrialState.FAIL
+    killed = by_number[killed.number]  # as it was when it was failed
+    assert killed.state == TrialState.FAIL and killed.params
     retried = [t for t in trials if t.system_attrs.get("failed_trial") == killed.number]
     assert len(retried) == 1 and retried[0].params == killed.params  # run again, by a surviving worker
     finished = [t for t in trials if t.state in (TrialState.COMPLETE, TrialState.PRUNED)]

@@ -396,7 +396,10 @@ def _run_on_worker(name: str, folder: str, args: list[str], *needed: float) -> f
     worker.log_event(EVENT_TOPIC, {"key": key, "worker": worker.address, "host": socket.gethostname()})
 
     def unwanted() -> bool:  # released while running: no client waits for it any more
-        task = worker.state.tasks.get(key)
+        try:  # the worker's state machine: not a public API, so a change of it only loses this check
+            task = worker.state.tasks.get(key)
+        except AttributeError:
+            return False
         return task is None or task.state == "cancelled"
 
     return execute(job, stop=unwanted)

@@ -19,13 +19,17 @@ the ratios stay fair on a machine whose speed drifts:
 - ``SB3 DQN``: DQN with one gradient step per env step (train_freq=1, gradient_steps=1).
 
 ``run``: one whole run of BDPI with default settings from step 0 (CartPole: 10,000 env steps;
-ECML LunarLander: 3,000), env steps/s over its first and last thousand steps, and SB3 DQN's
-whole run of the same length. Targets: the last thousand within 1.3x of the first.
+ECML LunarLander: 3,000), env steps/s over its first thousand steps of training (those after
+``learning_starts``) and its last thousand, and SB3 DQN's whole run of the same length.
+Target: the last thousand within 1.3x of the first.
 
 ``side``: one default run alone, then two at once (separate processes, as a user running two
 seeds would), each for ``--side-steps`` env steps. Target: each of the two at >= 0.5x the rate
 of the one alone. Nothing is set for them: sb3_bdpi makes idle OpenMP threads sleep
 (``OMP_WAIT_POLICY=PASSIVE``, set when ``sb3_bdpi`` is imported before torch).
+
+``wait``: what that costs a run alone: one run with it and one with libgomp's default (torch
+imported first), in turns, ``--rounds`` times.
 """
 
 # isort: off
@@ -139,11 +143,12 @@ def steps_per_second(model, steps: int) -> float:
 
 
 def whole_run(model, steps: int) -> tuple[float, float, float]:
-    """Env steps/s over the whole run, its first thousand steps and its last thousand."""
+    """Env steps/s over the whole run, over its first thousand steps of training (after
+    ``learning_starts``, whose steps do not train) and over its last thousand."""
     clock = StepClock()
     model.learn(steps, callback=clock)
-    t = clock.times
-    return steps / (t[-1] - t[0]), 1000 / (t[1000] - t[0]), 1000 / (t[-1] - t[-1001])
+    t, start = clock.times, model.learning_starts
+    return steps / (t[-1] - t[0]), 1000 / (t[start + 1000] - t[start]), 1000 / (t[-1] - t[-1001])
 
 
 def turns(name: str, setting: dict, steps: int, n_rounds: int) -> None:
@@ -174,7 +179,7 @@ def run(name: str, setting: dict) -> None:
     env, kw, steps = setting["env"], setting["kwargs"], setting["run_steps"]
     rate, first, last = whole_run(BDPI("MlpPolicy", env, seed=0, **kw), steps)
     print(
-        f"{name:<13}run of {steps} steps: BDPI {rate:.1f} env steps/s (first 1000: {first:.1f}, last 1000: "
+        f"{name:<13}run of {steps} steps: BDPI {rate:.1f} env steps/s (first 1000 trained: {first:.1f}, last 1000: "
         f"{last:.1f}, first/last {first / last:.2f}; target <= 1.3)",
         flush=True,
     )
@@ -182,15 +187,37 @@ def run(name: str, setting: dict) -> None:
     print(f"{name:<13}run of {steps} steps: SB3 DQN {dqn_rate:.1f} (first 1000: {dqn_first:.1f}, last: {dqn_last:.1f})")
 
 
+def one_run_command(name: str, steps: int, torch_first: bool = False) -> list[str]:
+    """A process timing one default run; ``torch_first``: torch loads before sb3_bdpi, so
+    OpenMP keeps libgomp's default wait policy (idle threads spin a while)."""
+    argv = [__file__, "--one-run", name, "--side-steps", str(steps)]
+    if not torch_first:
+        return [sys.executable, *argv]
+    run = f"import torch, runpy, sys; sys.argv = {argv!r}; runpy.run_path({__file__!r}, run_name='__main__')"
+    return [sys.executable, "-c", run]
+
+
+def rates(commands: list[list[str]]) -> list[float]:
+    """Env steps/s of one-run processes started together."""
+    processes = [subprocess.Popen(command, stdout=subprocess.PIPE, text=True) for command in commands]
+    return [json.loads(p.communicate()[0].strip().splitlines()[-1])["rate"] for p in processes]
+
+
+def wait_policies(name: str, steps: int, n_rounds: int) -> None:
+    """One run alone, with sb3_bdpi's passive wait policy and with libgomp's default, in turns."""
+    results: dict[str, list[float]] = {"passive": [], "default": []}
+    for _ in range(n_rounds):
+        for policy in results:
+            results[policy] += rates([one_run_command(name, steps, torch_first=policy == "default")])
+    for policy, values in results.items():
+        print(f"{name:<13}alone, {policy} wait policy: " + " / ".join(f"{v:.1f}" for v in values) + " env steps/s")
+
+
 def side_by_side(name: str, steps: int) -> None:
-    command = [sys.executable, __file__, "--one-run", name, "--side-steps", str(steps)]
+    command = one_run_command(name, steps)
 
-    def rates(n: int) -> list[float]:
-        processes = [subprocess.Popen(command, stdout=subprocess.PIPE, text=True) for _ in range(n)]
-        return [json.loads(p.communicate()[0].strip().splitlines()[-1])["rate"] for p in processes]
-
-    (alone,) = rates(1)
-    both = rates(2)
+    (alone,) = rates([command])
+    both = rates([command, command])
     ratios = ", ".join(f"{rate:.1f} ({rate / alone:.2f}x)" for rate in both)
     print(f"{name:<13}side by side, {steps} steps: alone {alone:.1f} env steps/s; two at once {ratios}; target >= 0.5x")
 
@@ -212,7 +239,8 @@ def cpu_model() -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--parts", nargs="+", default=["turns", "run", "side"], choices=["turns", "run", "side"])
+    parts = ["turns", "run", "side", "wait"]
+    parser.add_argument("--parts", nargs="+", default=parts, choices=parts)
     parser.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=list(SETTINGS))
     parser.add_argument("--steps", type=int, default=100, help="timed env steps per variant and round (turns)")
     parser.add_argument("--rounds", type=int, default=3, help="rounds of turns over the variants")
@@ -234,6 +262,8 @@ def main() -> None:
             run(name, SETTINGS[name])
         if "side" in args.parts:
             side_by_side(name, args.side_steps)
+        if "wait" in args.parts:
+            wait_policies(name, args.side_steps, args.rounds)
 
 
 if __name__ == "__main__":

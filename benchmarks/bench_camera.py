@@ -3,13 +3,18 @@
     python benchmarks/bench_camera.py [--steps 40]
 
 16 critics, minibatches of 256, 1 critic and 1 actor epoch, CnnPolicy on 48x64 RGB frames,
-with the NatureCNN encoder (the paper's kind of network), with the parameter-free
-PooledImageExtractor (a 12x16 thumbnail of the 64x48 frame), and with a 16x12 camera whose
-pixels are the features. The bare env step rate (64x48) is printed as the baseline.
+with the NatureCNN encoder (the paper's kind of network); with RobotCameraCNN (a small encoder
+for robot-camera frames), the critics' minibatches independent (the paper's) or bootstrap
+resamples of one shared minibatch (``critic_sampling="bootstrap"``: each distinct frame
+encoded once); with the parameter-free PooledImageExtractor (a 12x16 thumbnail of the 64x48
+frame); and with a 16x12 camera whose pixels are the features (the experiment's CPU profile).
+The bare env step rate (64x48) is printed as the baseline, and each rate as a fraction of it.
 """
 
-from __future__ import annotations
+# isort: off
+import sb3_bdpi  # noqa: F401  (first: it makes idle OpenMP threads sleep, which must be set before torch loads)
 
+# isort: on
 import argparse
 import time
 import warnings
@@ -20,14 +25,17 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 
 import epuck_gym  # noqa: F401  (registers the environments)
 from sb3_bdpi import BDPI
-from sb3_bdpi.common.torch_layers import PooledImageExtractor
+from sb3_bdpi.common.torch_layers import PooledImageExtractor, RobotCameraCNN
 
 PAPER_CAMERA = dict(n_critics=16, batch_size=256, critic_epochs=1, actor_epochs=1, learning_rate=1e-6)
-# (camera resolution width x height, policy_kwargs)
+SMALL_CNN = dict(net_arch=[100], features_extractor_class=RobotCameraCNN)
+# (camera resolution width x height, policy_kwargs, BDPI kwargs)
 ENCODERS = {
-    "NatureCNN": ((64, 48), dict(net_arch=[100])),
-    "PooledImageExtractor 12x16": ((64, 48), dict(net_arch=[100], features_extractor_class=PooledImageExtractor)),
-    "16x12 camera, flattened": ((16, 12), dict(net_arch=[100], features_extractor_class=FlattenExtractor)),
+    "NatureCNN": ((64, 48), dict(net_arch=[100]), {}),
+    "RobotCameraCNN": ((64, 48), SMALL_CNN, {}),
+    "RobotCameraCNN, bootstrap": ((64, 48), SMALL_CNN, dict(critic_sampling="bootstrap")),
+    "PooledImageExtractor 12x16": ((64, 48), dict(net_arch=[100], features_extractor_class=PooledImageExtractor), {}),
+    "16x12 camera, flattened": ((16, 12), dict(net_arch=[100], features_extractor_class=FlattenExtractor), {}),
 }
 
 
@@ -44,18 +52,22 @@ def env_steps_per_second(n: int = 2000) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=40, help="timed env steps per encoder")
+    parser.add_argument("--encoders", nargs="+", default=list(ENCODERS), choices=list(ENCODERS), metavar="NAME")
     args = parser.parse_args()
     warnings.filterwarnings("ignore")
     print(f"torch {th.__version__}, {th.get_num_threads()} threads")
-    print(f"{'variant':<30}{'env steps/s':>12}")
-    print(f"{'env alone (random actions)':<30}{env_steps_per_second():>12.0f}")
-    for name, ((width, height), policy_kwargs) in ENCODERS.items():
+    print(f"{'variant':<40}{'env steps/s':>12}{'/ env alone':>12}")
+    alone = env_steps_per_second()
+    print(f"{'env alone (random actions)':<40}{alone:>12.0f}")
+    for name in args.encoders:
+        (width, height), policy_kwargs, kwargs = ENCODERS[name]
         env = gym.make("EpuckCamera-v0", camera_width=width, camera_height=height)
-        model = BDPI("CnnPolicy", env, buffer_size=5000, policy_kwargs=policy_kwargs, seed=0, **PAPER_CAMERA)
+        model = BDPI("CnnPolicy", env, buffer_size=5000, policy_kwargs=policy_kwargs, seed=0, **PAPER_CAMERA, **kwargs)
         model.learn(model.learning_starts + 10)  # fill the buffer past learning_starts
         start = time.perf_counter()
         model.learn(args.steps, reset_num_timesteps=False)
-        print(f"{'BDPI, ' + name:<30}{args.steps / (time.perf_counter() - start):>12.2f}", flush=True)
+        rate = args.steps / (time.perf_counter() - start)
+        print(f"{'BDPI, ' + name:<40}{rate:>12.2f}{'1/' + format(alone / rate, '.0f'):>12}", flush=True)
 
 
 if __name__ == "__main__":

@@ -68,3 +68,48 @@ def test_reference_trains_every_network_through_autograd(policy):
 def test_unknown_backend_is_refused_naming_the_choices():
     with pytest.raises(ValueError, match="backend must be one of \\('auto', 'native', 'pytorch'\\), got 'gpu'"):
         BDPI("MlpPolicy", "CartPole-v1", backend="gpu")
+
+
+@pytest.mark.parametrize("actor_update", ["joint", "sequential"])
+def test_bootstrap_sampling_encodes_each_distinct_frame_once(actor_update):
+    """critic_sampling='bootstrap': one minibatch of batch_size transitions, each critic a
+    resample of it; the critics' and the actor's extractors see batch_size frames, not N_c x."""
+    from stable_baselines3.common.envs import FakeImageEnv
+
+    from sb3_bdpi.common.torch_layers import RobotCameraCNN
+
+    env = FakeImageEnv(screen_height=48, screen_width=64, discrete=True)
+    kwargs = dict(
+        net_arch=[8], features_extractor_class=RobotCameraCNN, features_extractor_kwargs=dict(features_dim=16)
+    )
+    model = BDPI(
+        "CnnPolicy",
+        env,
+        seed=0,
+        critic_sampling="bootstrap",
+        actor_update=actor_update,
+        **{**TINY, "policy_kwargs": kwargs},
+    )
+    sizes = []
+    for extractor in (model.policy.critic.features_extractor, model.policy.actor.features_extractor):
+        extractor.register_forward_hook(lambda module, inputs, output: sizes.append(inputs[0].shape[0]))
+    before = {name: p.detach().clone() for name, p in model.policy.named_parameters()}
+    model.learn(TINY["learning_starts"] + 3)
+    assert sizes and max(sizes) == TINY["batch_size"]  # never N_c x batch_size frames
+    changed = {name for name, p in model.policy.named_parameters() if not th.equal(p, before[name])}
+    assert any(name.startswith("critic.features_extractor") for name in changed)
+    assert any(name.startswith("actor.logits") for name in changed)
+
+
+def test_bootstrap_minibatches_are_resamples_of_one_batch():
+    model = BDPI("MlpPolicy", "CartPole-v1", seed=0, critic_sampling="bootstrap", **TINY)
+    model.learn(TINY["learning_starts"] + 2)
+    batch, rows = model._sample_minibatches(model.batch_size)
+    assert batch.observations.shape[0] == model.batch_size
+    assert rows.shape == (model.n_critics, model.batch_size) and 0 <= rows.min() and rows.max() < model.batch_size
+    assert not all(th.equal(rows[0], other) for other in rows[1:])  # each critic its own resample
+    independent = BDPI("MlpPolicy", "CartPole-v1", seed=0, **TINY).learn(TINY["learning_starts"] + 2)
+    batch, rows = independent._sample_minibatches(model.batch_size)
+    assert rows is None and batch.observations.shape[0] == model.n_critics * model.batch_size
+    with pytest.raises(ValueError, match="critic_sampling must be one of"):
+        BDPI("MlpPolicy", "CartPole-v1", critic_sampling="shared")

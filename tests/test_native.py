@@ -320,14 +320,21 @@ def test_build_is_cached(monkeypatch, tmp_path):
 
 
 @pytest.mark.parametrize("actor_update", ["sequential", "joint"])
-def test_bdpi_trains_the_same_with_either_backend(monkeypatch, actor_update):
+@pytest.mark.parametrize("critic_sampling", ["independent", "bootstrap"])
+def test_bdpi_trains_the_same_with_either_backend(monkeypatch, actor_update, critic_sampling):
     """One BDPI training step from the same state, with the C++ kernels or with the PyTorch
     reference, ends in the same networks and optimizer states."""
     from sb3_bdpi.bdpi.fits import make_fits
 
     kwargs = dict(n_critics=3, batch_size=16, buffer_size=500, learning_starts=64, critic_epochs=5, actor_epochs=5)
     model = BDPI(
-        "MlpPolicy", "CartPole-v1", seed=0, policy_kwargs=dict(net_arch=[16]), actor_update=actor_update, **kwargs
+        "MlpPolicy",
+        "CartPole-v1",
+        seed=0,
+        policy_kwargs=dict(net_arch=[16]),
+        actor_update=actor_update,
+        critic_sampling=critic_sampling,
+        **kwargs,
     )
     model.learn(80)  # fills the buffer and creates the optimizers' states
     fused_fits = []

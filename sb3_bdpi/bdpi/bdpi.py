@@ -30,6 +30,7 @@ from sb3_bdpi.common.transfer import Transfer
 
 SelfBDPI = TypeVar("SelfBDPI", bound="BDPI")
 ACTOR_UPDATES = ("sequential", "joint")
+CRITIC_SAMPLINGS = ("independent", "bootstrap")
 
 
 class BDPI(OffPolicyAlgorithm):
@@ -60,6 +61,13 @@ class BDPI(OffPolicyAlgorithm):
     :param gradient_steps: How many training epochs (sample, critic and actor updates) to do after each rollout
         (see ``train_freq``). Set to ``-1`` means to do as many as steps done in the environment during the rollout.
     :param n_critics: Number of critics N_c, each a pair of Q-functions Q^A and Q^B
+    :param critic_sampling: How the critics' minibatches are drawn. ``"independent"`` (the
+        papers'): every critic samples its own ``batch_size`` transitions from the buffer.
+        ``"bootstrap"``: one minibatch of ``batch_size`` transitions per training epoch, and
+        every critic a bootstrap resample of it (``batch_size`` rows drawn with replacement), as
+        Bootstrapped DQN shares one minibatch among its heads: each distinct observation is
+        encoded once for all critics, N_c times fewer frames through a CNN, at the price of less
+        independent critics (they share most of their samples)
     :param n_critic_iterations: N_t, iterations of (swap Q^A and Q^B, compute the target, fit Q^A)
         per training epoch
     :param critic_alpha: alpha of the critic update (Eq. 1), how far the target of the taken action
@@ -127,6 +135,7 @@ class BDPI(OffPolicyAlgorithm):
         train_freq: int | tuple[int, str] = 1,
         gradient_steps: int = 1,
         n_critics: int = 16,
+        critic_sampling: str = "independent",
         n_critic_iterations: int = 1,
         critic_alpha: float = 0.2,
         actor_lambda: float = 0.05,
@@ -187,6 +196,7 @@ class BDPI(OffPolicyAlgorithm):
             )
         self.actor_learning_rate = actor_learning_rate
         self.n_critics = n_critics
+        self.critic_sampling = critic_sampling
         self.n_critic_iterations = n_critic_iterations
         self.critic_alpha = critic_alpha
         self.actor_lambda = actor_lambda
@@ -289,6 +299,7 @@ class BDPI(OffPolicyAlgorithm):
             batch_size=self.batch_size,
             gamma=self.gamma,
             n_critics=self.n_critics,
+            critic_sampling=self.critic_sampling,
             n_critic_iterations=self.n_critic_iterations,
             critic_alpha=self.critic_alpha,
             actor_lambda=self.actor_lambda,
@@ -363,30 +374,32 @@ class BDPI(OffPolicyAlgorithm):
         update_learning_rate(policy.actor_optimizer, self.actor_lr_schedule(self._current_progress_remaining))
 
         for _ in range(gradient_steps):
-            # Every critic i gets its own minibatch b_i, all drawn from the shared buffer
-            batch = self.replay_buffer.sample(self.n_critics * batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
-            per_critic = (self.n_critics, batch_size, -1)
+            # Every critic i gets its own minibatch b_i from the shared buffer: rows (N_c, B) of
+            # the sampled batch (None: the batch holds the N_c minibatches in turn)
+            batch, rows = self._sample_minibatches(batch_size)
             s, s_next = policy.preprocess(batch.observations), policy.preprocess(batch.next_observations)
-            a = batch.actions.long().view(per_critic)
-            r, done = batch.rewards.view(per_critic), batch.dones.view(per_critic)  # done: 0 on truncation
+            a, r, done = (
+                _per_critic(x, rows, self.n_critics) for x in (batch.actions.long(), batch.rewards, batch.dones)
+            )
 
             # Critics (Eq. 1-2), N_t times: swap Q^A and Q^B, make Q^A's target, fit Q^A to it
             for _ in range(self.n_critic_iterations):
                 critic.swap()
                 with th.no_grad():
-                    q_a = critic(policy.critic_features(s, True))  # Q^A(s, .)
-                    q_next = critic.forward_a_b(policy.critic_features(s_next, True))  # Q^A(s', .), Q^B(s', .)
+                    q_a = critic(policy.critic_features(s, True, rows))  # Q^A(s, .)
+                    q_next = critic.forward_a_b(policy.critic_features(s_next, True, rows))  # Q^A(s', .), Q^B(s', .)
+                    # done is 0 on time-limit truncation: those bootstrap
                     target = critic_target(q_a, q_next, a, r, done, self.gamma, self.critic_alpha)
-                critic_loss = fits.fit_critics(s, target, self.critic_epochs)
+                critic_loss = fits.fit_critics(s, target, self.critic_epochs, rows)
 
             # Actor (Eq. 4-5): CPI towards every critic's greedy action on its own minibatch
             with th.no_grad():
-                q_a = critic(policy.critic_features(s, True))
-                advice = batch.advice.view(q_a.shape)  # pi_src of the replayed states (Eq. 5)
-                agreement = self._advice_agreement(s, advice)
+                q_a = critic(policy.critic_features(s, True, rows))
+                advice = _per_critic(batch.advice, rows, self.n_critics)  # pi_src of the replayed states (Eq. 5)
+                agreement = self._advice_agreement(s, batch.advice)
             groups = self.n_critics if self.actor_update == "sequential" else 1
             actor_loss = fits.fit_actor(
-                s, q_a, advice, self.actor_lambda, self.learning_advice, self.actor_epochs, groups
+                s, q_a, advice, self.actor_lambda, self.learning_advice, self.actor_epochs, groups, rows
             )
 
         self._n_updates += gradient_steps
@@ -401,6 +414,14 @@ class BDPI(OffPolicyAlgorithm):
         if agreement is not None:
             self.logger.record("train/advice_agreement", agreement)
 
+    def _sample_minibatches(self, batch_size: int) -> tuple[Any, th.Tensor | None]:
+        """A batch of transitions, and each critic's minibatch as rows of it (``critic_sampling``)."""
+        buffer = self.replay_buffer
+        if self.critic_sampling == "independent":
+            return buffer.sample(self.n_critics * batch_size, env=self._vec_normalize_env), None  # type: ignore[union-attr]
+        batch = buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+        return batch, th.randint(batch_size, (self.n_critics, batch_size), device=self.device)
+
     def _choose_fits(self) -> PyTorchFits:
         """The implementation of the fits that ``backend`` names (the C++ kernels compile the first time)."""
         if self.fits is None or self.fits.policy is not self.policy:
@@ -408,11 +429,12 @@ class BDPI(OffPolicyAlgorithm):
         return self.fits
 
     def _advice_agreement(self, obs: Any, advice: th.Tensor) -> float | None:
-        """How often the actor's most likely action is the advisor's, before this update (with an advisor)."""
+        """How often the actor's most likely action is the advisor's on the sampled states
+        (advice: one row per state), before this update (with an advisor)."""
         if not self.transfer.active:
             return None
         greedy = self.policy.action_probabilities(obs, preprocessed=True).argmax(dim=-1)
-        return (greedy == advice.view(-1, advice.shape[-1]).argmax(dim=-1)).float().mean().item()
+        return (greedy == advice.argmax(dim=-1)).float().mean().item()
 
     def learn(
         self: SelfBDPI,
@@ -467,6 +489,8 @@ def _check_arguments(**kwargs: Any) -> None:
         )
     if kwargs["actor_update"] not in ACTOR_UPDATES:
         raise ValueError(f"actor_update must be one of {ACTOR_UPDATES}, got {kwargs['actor_update']!r}")
+    if kwargs["critic_sampling"] not in CRITIC_SAMPLINGS:
+        raise ValueError(f"critic_sampling must be one of {CRITIC_SAMPLINGS}, got {kwargs['critic_sampling']!r}")
     if kwargs["backend"] not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {kwargs['backend']!r}")
     for name in ("critic_alpha", "actor_lambda"):
@@ -483,3 +507,8 @@ def _check_arguments(**kwargs: Any) -> None:
             "Set the number of critics with BDPI(n_critics=...), not policy_kwargs['n_critics'] "
             f"(got n_critics={kwargs['n_critics']} and policy_kwargs n_critics={policy_kwargs['n_critics']})"
         )
+
+
+def _per_critic(x: th.Tensor, rows: th.Tensor | None, n_critics: int) -> th.Tensor:
+    """One row of ``x`` per sample of every critic's minibatch: (N_c, B, ...)."""
+    return x[rows] if rows is not None else x.view(n_critics, -1, *x.shape[1:])

@@ -46,11 +46,15 @@ class PyTorchFits:
     def __init__(self, policy: BDPIPolicy) -> None:
         self.policy = policy
 
-    def fit_critics(self, obs: Any, target: th.Tensor, epochs: int) -> float:
-        """Fit every Q^A_i to its target (N_c, B, |A|) for ``epochs`` steps; the last epoch's loss."""
+    def fit_critics(self, obs: Any, target: th.Tensor, epochs: int, rows: th.Tensor | None = None) -> float:
+        """Fit every Q^A_i to its target (N_c, B, |A|) for ``epochs`` steps; the last epoch's loss.
+
+        :param rows: each critic's minibatch as indices into ``obs`` (N_c, B), or ``None`` if
+            ``obs`` holds the N_c minibatches in turn (see ``BDPIPolicy.critic_features``)
+        """
         policy, optimizer = self.policy, self.policy.critic_optimizer
         for _ in range(epochs):
-            loss = critic_loss(policy.critic(policy.critic_features(obs, preprocessed=True)), target)
+            loss = critic_loss(policy.critic(policy.critic_features(obs, True, rows)), target)
             optimizer.zero_grad(set_to_none=True)  # Q^B gets no gradient, so Adam leaves it alone
             loss.backward()
             optimizer.step()
@@ -65,6 +69,7 @@ class PyTorchFits:
         learning_advice: float,
         epochs: int,
         n_groups: int,
+        rows: th.Tensor | None = None,
     ) -> float:
         """The actor's CPI update towards every critic (Eq. 4-5), ``n_groups`` groups of critics
         one after the other (N_c groups: the sequential update, 1: the joint one); the mean of
@@ -72,19 +77,28 @@ class PyTorchFits:
 
         :param q_a: Q^A_i(s, .) of every critic on its own batch, (N_c, B, |A|)
         :param advice: pi_src of the same states, (N_c, B, |A|)
+        :param rows: each critic's minibatch as indices into ``obs`` (N_c, B), or ``None``
         """
         policy, optimizer = self.policy, self.policy.actor_optimizer
         n_actions = q_a.shape[-1]
         rows_per_group = q_a.shape[0] * q_a.shape[1] // n_groups
         q_groups, advice_groups = q_a.view(n_groups, -1, n_actions), advice.view(n_groups, -1, n_actions)
+
+        def probabilities(group: int) -> th.Tensor:
+            if rows is None:  # obs holds the groups' rows in turn
+                return policy.action_probabilities(
+                    _rows(obs, slice(group * rows_per_group, (group + 1) * rows_per_group)), True
+                )
+            return policy.action_probabilities(obs, True)[rows.view(n_groups, -1)[group]]  # each distinct state once
+
         losses = []
         for group in range(n_groups):
-            group_obs = _rows(obs, slice(group * rows_per_group, (group + 1) * rows_per_group))
-            with th.no_grad():  # from the actor as the previous groups' fits left it
-                pi = policy.action_probabilities(group_obs, preprocessed=True)
-                target = actor_target(pi, q_groups[group], actor_lambda, advice_groups[group], learning_advice)
-            for _ in range(epochs):
-                loss = actor_loss(policy.action_probabilities(group_obs, preprocessed=True), target)
+            pi = probabilities(group)  # the actor as the previous groups' fits left it
+            target = actor_target(pi.detach(), q_groups[group], actor_lambda, advice_groups[group], learning_advice)
+            for epoch in range(epochs):
+                if epoch > 0:  # the first epoch's forward is the one the target was made from
+                    pi = probabilities(group)
+                loss = actor_loss(pi, target)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 optimizer.step()
@@ -122,16 +136,16 @@ class NativeFits(PyTorchFits):
             )
         policy.use_native_forward(True)
 
-    def fit_critics(self, obs: Any, target: th.Tensor, epochs: int) -> float:
+    def fit_critics(self, obs: Any, target: th.Tensor, epochs: int, rows: th.Tensor | None = None) -> float:
         if self.critic_gap is None:
             policy = self.policy
             with th.no_grad():
-                features = policy.critic_features(obs, preprocessed=True)
+                features = policy.critic_features(obs, True, rows)
             q_a = policy.critic.q_a
             loss = native.fit_ensemble(q_a.params, q_a.activation, features, target, policy.critic_optimizer, epochs)
             if loss is not None:  # None before Adam's first step, which creates its state
                 return loss
-        return super().fit_critics(obs, target, epochs)
+        return super().fit_critics(obs, target, epochs, rows)
 
     def fit_actor(
         self,
@@ -142,11 +156,13 @@ class NativeFits(PyTorchFits):
         learning_advice: float,
         epochs: int,
         n_groups: int,
+        rows: th.Tensor | None = None,
     ) -> float:
         if self.actor_gap is None:
             actor, n_actions = self.policy.actor, q_a.shape[-1]
             with th.no_grad():
                 features = actor.features_extractor(obs)
+                features = features if rows is None else features[rows.view(-1)]
             result = native.fit_cpi(
                 actor.params,
                 actor.activation,
@@ -159,7 +175,7 @@ class NativeFits(PyTorchFits):
             )
             if result is not None:
                 return result[0]
-        return super().fit_actor(obs, q_a, advice, actor_lambda, learning_advice, epochs, n_groups)
+        return super().fit_actor(obs, q_a, advice, actor_lambda, learning_advice, epochs, n_groups, rows)
 
 
 def make_fits(backend: str, policy: BDPIPolicy) -> PyTorchFits:

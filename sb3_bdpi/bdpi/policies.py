@@ -249,10 +249,14 @@ class BDPIPolicy(BasePolicy):
         for slot in self.critic.slots:
             slot.native = enabled
 
-    def critic_features(self, obs: PyTorchObs, preprocessed: bool = False) -> th.Tensor:
-        """Features of the critics' shared extractor, reshaped to one batch per critic: (N_c, B, F)."""
+    def critic_features(self, obs: PyTorchObs, preprocessed: bool = False, rows: th.Tensor | None = None) -> th.Tensor:
+        """Features of the critics' shared extractor, one batch per critic: (N_c, B, F).
+
+        :param rows: each critic's minibatch as indices into ``obs``, (N_c, B), so that every
+            distinct observation is encoded once; ``None``: ``obs`` holds the N_c batches in turn
+        """
         features = self.critic.features_extractor(obs if preprocessed else self.preprocess(obs))
-        return features.view(self.n_critics, -1, features.shape[-1])
+        return features[rows] if rows is not None else features.view(self.n_critics, -1, features.shape[-1])
 
     def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         return self._predict(obs, deterministic=deterministic)

@@ -37,3 +37,35 @@ class PooledImageExtractor(BaseFeaturesExtractor):
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
         return self.pool(observations)
+
+
+class RobotCameraCNN(BaseFeaturesExtractor):
+    """A small convolutional encoder for robot-camera frames, sized for a CPU.
+
+    NatureCNN was made for 84x84 Atari screens (8x8 stride 4, 4x4 stride 2, 3x3 stride 1, 512
+    features: ~50 ms for 256 64x48 frames forward and backward on 2 CPU cores). A small robot
+    camera frame needs less: a 4x4 convolution of stride 4 (non-overlapping patches) with 16
+    filters, a 3x3 one of stride 2 with 32, and a linear layer to ``features_dim`` (~17 ms
+    for the same 256 frames, docs/benchmarks.md).
+
+    :param observation_space: a channel-first image space (SB3 transposes channel-last images)
+    :param features_dim: number of features
+    """
+
+    def __init__(self, observation_space: spaces.Box, features_dim: int = 64) -> None:
+        if not is_image_space(observation_space, check_channels=False, normalized_image=False):
+            raise ValueError(f"RobotCameraCNN needs an image observation space, got {observation_space}")
+        super().__init__(observation_space, features_dim)
+        self.cnn = nn.Sequential(
+            nn.Conv2d(observation_space.shape[0], 16, kernel_size=4, stride=4),
+            nn.ReLU(),
+            nn.Conv2d(16, 32, kernel_size=3, stride=2),
+            nn.ReLU(),
+            nn.Flatten(),
+        )
+        with th.no_grad():
+            n_flat = self.cnn(th.zeros(1, *observation_space.shape)).shape[1]
+        self.linear = nn.Sequential(nn.Linear(n_flat, features_dim), nn.ReLU())
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        return self.linear(self.cnn(observations))

@@ -23,7 +23,8 @@ format:
 docs:
 	$(PY) -m sphinx -W --keep-going -b html docs docs/_build/html
 
-bench:
+bench: install
+	$(PY) -m pip install -q -e ".[bench]"
 	$(PY) benchmarks/bench_bdpi.py
 	$(PY) benchmarks/bench_env.py
 

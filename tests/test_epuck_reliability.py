@@ -47,11 +47,6 @@ def test_same_seed_and_actions_give_identical_runs(env_id):
     env_b.close()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known bug: reset moves the robot but keeps PyBullet's cached contacts with the floor, "
-    "so the first steps after a seeded reset depend on the previous episode (by up to 3 mm)",
-)
 def test_seeded_reset_forgets_the_previous_episode():
     fresh = EpuckEnv()
     fresh.reset(seed=123)

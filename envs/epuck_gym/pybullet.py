@@ -120,6 +120,18 @@ class PyBullet:
         p.resetBasePositionAndOrientation(body, list(position), quat, physicsClientId=cid)
         p.resetBaseVelocity(body, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], physicsClientId=cid)
 
+    def forget_contacts(self, body: int) -> None:
+        """Drop the contacts PyBullet caches for ``body``, so a reset does not depend on the past.
+
+        The solver warm-starts from cached contact points; after a teleport those stale points
+        make the first steps differ by millimetres. Detecting collisions with the body far
+        away clears them.
+        """
+        position, orientation = p.getBasePositionAndOrientation(body, physicsClientId=self.client_id)
+        p.resetBasePositionAndOrientation(body, [0.0, 0.0, 100.0], orientation, physicsClientId=self.client_id)
+        p.performCollisionDetection(physicsClientId=self.client_id)
+        p.resetBasePositionAndOrientation(body, position, orientation, physicsClientId=self.client_id)
+
     def reset_joint(self, body: int, joint: int, angle: float = 0.0, velocity: float = 0.0) -> None:
         p.resetJointState(body, joint, angle, velocity, physicsClientId=self.client_id)
 

@@ -133,7 +133,8 @@ class Epuck(BaseRobot):
 
     # ------------------------------------------------------------------ control
     def reset(self, x: float, y: float, theta: float) -> None:
-        """Place the robot at rest, wheels stopped."""
+        """Place the robot at rest, wheels stopped, with no memory of the previous episode."""
+        self.sim.forget_contacts(self.body_id)
         self.sim.reset_base_pose(self.body_id, (x, y, BASE_Z), theta)
         for j in self._wheel_joints:
             self.sim.reset_joint(self.body_id, j)

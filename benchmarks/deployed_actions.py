@@ -1,99 +1,141 @@
-"""What the deployed policies of a paper experiment do: their greedy actions on a fixed set of states.
+"""What deployed policies do alone: their return from fixed start poses and their greedy actions.
 
-Usage: python benchmarks/deployed_actions.py results/paper [--steps 2000] [--seed 0]
+Usage:
+    python benchmarks/deployed_actions.py results/paper            # every final model of an experiment
+    python benchmarks/deployed_actions.py run1/best_model.zip ...  # any BDPI zips
+    [--poses 10] [--steps 2000] [--seed 0] [--csv out.csv]
 
-The deployment return of docs/results.md says how well a policy scores, not whether it reacts
-to what it sees: a policy that always drives forward scores well from some start poses and
-badly from others. This script collects states by driving the camera room (16x12, the CPU
-profile of the experiment) with the scripted BraitenbergController (sampled, so the robot
-turns at walls and the states cover the room), then runs every finished run's final model on
-them with ``predict(deterministic=True)``, as the zoo's evaluation does. Per run it prints:
+A policy is "deployed" when it acts alone: ``predict(deterministic=True)``, no advisor, as the
+zoo's evaluation does. Each model gets, on the frame size it was trained on:
 
-- the share of states given each action;
-- "reacts": the share of states whose action is not the run's most frequent one
-  (0 = the same action everywhere, a policy that ignores its observation);
-- "agrees": the share of states where it picks the controller's most likely action.
+- **return** on ``--poses`` fixed start poses (env seeds 1000, 1001, ...: the same poses for
+  every model, since a seeded reset does not depend on earlier episodes), 500-step episodes;
+- the share of **probe states** given each action. The probe states are collected once per
+  frame size by driving the room with the scripted BraitenbergController (sampled, plus 10%
+  uniformly random actions, so the robot also meets walls head-on and the states cover the
+  room);
+- "turns or brakes": the share of probe states whose action is not "accelerate both"
+  (0 = drives forward everywhere, i.e. ignores what it sees);
+- "agrees": the share of probe states where it picks the controller's most likely action.
 
-Baseline, in the same run: an untrained BDPI with the same networks for each kind of run
-(proximity, camera): where training starts from, up to the seed.
+Baselines on the same poses, in the same run: the controller itself (sampled) and "always
+accelerate both". A trained proximity model is run on EpuckProximity-v0 from the same poses.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
+import functools
+from collections.abc import Callable
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch as th
 
 import epuck_gym
+from epuck_gym import POSE_SEED, controller_states, evaluate_fixed_poses
 from epuck_gym.envs.task import ACTION_NAMES
 from sb3_bdpi import BDPI
 
-CAMERA_KWARGS = {"camera_width": 16, "camera_height": 12}
+FORWARD = ACTION_NAMES.index("accelerate both")
+RANDOM_SHARE = 0.1
 
 
-def probe_states(steps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Camera frames and proximity activations along controller-driven episodes."""
-    env = gym.make("EpuckCamera-v0", **CAMERA_KWARGS)
-    controller = epuck_gym.BraitenbergController()
+def env_kwargs(model: BDPI) -> tuple[str, dict]:
+    """The env id and frame size a model was trained on, from its observation space."""
+    shape = model.observation_space.shape
+    if len(shape) != 3:
+        return "EpuckProximity-v0", {}
+    channels_first = shape[0] in (1, 3)
+    height, width = shape[1:] if channels_first else shape[:2]
+    return "EpuckCamera-v0", {"camera_width": int(width), "camera_height": int(height)}
+
+
+@functools.cache
+def probe_states(env_id: str, frozen_kwargs: tuple, steps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Observations and proximity activations of controller-driven episodes, once per frame size."""
+    return controller_states(env_id, steps, seed, RANDOM_SHARE, **dict(frozen_kwargs))
+
+
+def action_columns(actions: np.ndarray, controller_actions: np.ndarray) -> dict[str, float]:
+    shares = np.bincount(actions, minlength=len(ACTION_NAMES)) / len(actions)
+    columns = {name: float(s) for name, s in zip(ACTION_NAMES, shares)}
+    columns["turns or brakes"] = 1.0 - float(shares[FORWARD])
+    columns["agrees"] = float(np.mean(actions == controller_actions))
+    return columns
+
+
+def baselines(controller: epuck_gym.BraitenbergController, seed: int) -> list[tuple[str, Callable]]:
+    """The policies every model is compared with: the advisor itself, and driving forward."""
     rng = np.random.default_rng(seed)
-    frames, proximity = [], []
-    obs, info = env.reset(seed=seed)
-    for _ in range(steps):
-        frames.append(obs)
-        proximity.append(info["proximity"])
-        obs, _, terminated, truncated, info = env.step(controller.predict(info["proximity"], rng))
-        if terminated or truncated:
-            obs, info = env.reset()
-    env.close()
-    return np.asarray(frames), np.asarray(proximity, dtype=np.float32)
+    return [
+        ("BraitenbergController (sampled)", lambda o, i: controller.predict(i["proximity"], rng)),
+        ("always accelerate both", lambda o, i: FORWARD),
+    ]
 
 
-def untrained_like(model: BDPI, seed: int) -> BDPI:
-    """A fresh BDPI with ``model``'s policy and networks: where training started from."""
-    camera = len(model.observation_space.shape) == 3
-    env = gym.make("EpuckCamera-v0", **CAMERA_KWARGS) if camera else gym.make("EpuckProximity-v0")
-    return BDPI(type(model.policy), env, policy_kwargs=model.policy_kwargs, seed=seed, device="cpu")
-
-
-def describe(actions: np.ndarray, controller_actions: np.ndarray, n_actions: int) -> str:
-    """A table row's tail: action shares, "reacts", "agrees"."""
-    shares = np.bincount(actions, minlength=n_actions) / len(actions)
-    reacts = 1.0 - shares.max()
-    agrees = float(np.mean(actions == controller_actions))
-    return " | ".join(f"{s:.2f}" for s in shares) + f" | {reacts:.2f} | {agrees:.2f} |"
+def find_models(paths: list[Path]) -> list[tuple[str, Path]]:
+    """(label, zip) pairs: zips as given, experiment folders as their final models."""
+    found = []
+    for path in paths:
+        if path.suffix == ".zip":
+            found.append((str(path), path))
+            continue
+        models = sorted((path / "runs").glob("*/seed*/bdpi/*_1/*-v0.zip"))
+        if not models:
+            expected = "<setting>/seed<k>/bdpi/<env>_1/<env>.zip"
+            raise SystemExit(f"no final models under {path / 'runs'} (expected {expected}); pass zips or an experiment")
+        found += [(f"{m.parts[-5]} seed {m.parts[-4].removeprefix('seed')}", m) for m in models]
+    return found
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("results", type=Path, help="the experiment's --out folder")
+    parser.add_argument("paths", type=Path, nargs="+", help="BDPI zips or an experiment's --out folder")
+    parser.add_argument("--poses", type=int, default=10, help="fixed start poses for the return")
     parser.add_argument("--steps", type=int, default=2000, help="probe states to collect")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the probe episodes and the controller")
+    parser.add_argument("--csv", type=Path, help="also write the table as CSV")
     args = parser.parse_args()
-    models = sorted((args.results / "runs").glob("*/seed*/bdpi/*_1/*-v0.zip"))
-    if not models:
-        expected = "<setting>/seed<k>/bdpi/<env>_1/<env>.zip"
-        raise SystemExit(f"no final models under {args.results / 'runs'} (expected {expected})")
+    models = find_models(args.paths)
     th.set_num_threads(1)
-    frames, proximity = probe_states(args.steps, args.seed)
-    states = {"proximity": proximity, "camera": frames}
-    controller_actions = epuck_gym.BraitenbergController()(proximity).argmax(axis=1)
-    print(f"{len(frames)} probe states (EpuckCamera-v0 16x12, BraitenbergController, seed {args.seed})\n")
-    print("| run | seed | " + " | ".join(ACTION_NAMES) + " | reacts | agrees |")
-    print("|---|---|" + "---:|" * (len(ACTION_NAMES) + 2))
-    untrained: dict[str, BDPI] = {}
-    for path in models:
-        setting, seed = path.parts[-5], path.parts[-4].removeprefix("seed")
-        kind = "proximity" if setting == "proximity" else "camera"
+    controller = epuck_gym.BraitenbergController()
+    rows: list[dict] = []
+    baselines_done: set[tuple] = set()
+    for label, path in models:
         model = BDPI.load(path, device="cpu")
-        actions, _ = model.predict(states[kind], deterministic=True)
-        print(f"| {setting} | {seed} | {describe(actions, controller_actions, len(ACTION_NAMES))}")
-        untrained.setdefault(kind, untrained_like(model, int(seed)))
-    for kind, model in untrained.items():
-        actions, _ = model.predict(states[kind], deterministic=True)
-        print(f"| untrained ({kind}) | – | {describe(actions, controller_actions, len(ACTION_NAMES))}")
+        env_id, kwargs = env_kwargs(model)
+        key = (env_id, tuple(sorted(kwargs.items())))
+        obs, proximity = probe_states(*key, args.steps, args.seed)
+        controller_actions = controller(proximity).argmax(axis=1)
+        where = f"{env_id} {kwargs.get('camera_width', '')}x{kwargs.get('camera_height', '')}".rstrip(" x")
+        if key not in baselines_done:
+            baselines_done.add(key)
+            for name, policy in baselines(controller, args.seed):
+                returns = evaluate_fixed_poses(env_id, policy, args.poses, **kwargs).returns
+                rows.append({"model": name, "env": where, "return": returns.mean(), "min": returns.min()})
+
+        def deployed(o: np.ndarray, i: dict, model: BDPI = model) -> int:
+            return int(model.predict(o, deterministic=True)[0])
+
+        returns = evaluate_fixed_poses(env_id, deployed, args.poses, **kwargs).returns
+        actions, _ = model.predict(obs, deterministic=True)
+        row = {"model": label, "env": where, "return": returns.mean(), "min": returns.min()}
+        rows.append(row | action_columns(np.asarray(actions), controller_actions))
+        print(f"done: {label}", flush=True)
+    columns = ["model", "env", "return", "min", *ACTION_NAMES, "turns or brakes", "agrees"]
+    print(f"\n{args.poses} fixed start poses (env seeds {POSE_SEED}..), {args.steps} probe states (seed {args.seed})\n")
+    print("| " + " | ".join(columns) + " |")
+    print("|---|---|" + "---:|" * (len(columns) - 2))
+    for row in rows:
+        cells = [row.get(c, "–") for c in columns]
+        print("| " + " | ".join(f"{c:.2f}" if isinstance(c, float) else str(c) for c in cells) + " |")
+    if args.csv:
+        with args.csv.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=columns)
+            writer.writeheader()
+            writer.writerows(rows)
 
 
 if __name__ == "__main__":

@@ -1,76 +1,86 @@
-"""Train a camera-only e-puck with the help of a proximity-sensor advisor, then deploy it alone.
+"""Train a camera-only e-puck with and without a proximity-sensor advisor, then deploy both alone.
 
-    python examples/transfer_demo.py                    # a few minutes on a laptop CPU
-    python examples/transfer_demo.py --steps 5000 --advisor path/to/proximity_source.zip
+    python examples/transfer_demo.py                    # about 15 minutes on 2 CPU cores
+    python examples/transfer_demo.py --steps 15000 --advisor path/to/proximity_source.zip
 
-The learner sees only 64x48 camera images. The advisor (by default the scripted Braitenberg
-controller of ``epuck_gym``; or any saved SB3 model trained on ``EpuckProximity-v0``) reads
-``info["proximity"]``, the 8 proximity sensors the robot will not have once deployed. Both
-transfer forms of the paper are on (acting time, and learning time with tl = 0.01).
-At the end the camera policy is evaluated with its advisor (lab) and without it (deployment).
+The learner sees only 64x48 camera images, through CnnPolicy's defaults (a small CNN, critics on
+bootstrap resamples of one minibatch) and the deployment profile ``CAMERA_SETTINGS``. The
+advisor (by default the scripted Braitenberg controller of ``epuck_gym``; or any saved SB3 model
+trained on ``EpuckProximity-v0``) reads ``info["proximity"]``, the 8 proximity sensors the robot
+will not have once deployed. A second camera learner trains for the same steps without it.
+Both are then deployed alone (greedy ``predict``, no advisor) from the same fixed start poses,
+beside driving forward everywhere: the last lines say what transfer bought.
 """
 
 from __future__ import annotations
 
+# isort: off
+from sb3_bdpi import BDPI, CAMERA_SETTINGS  # before torch: idle threads sleep (docs/benchmarks.md)
+
+# isort: on
 import argparse
 import time
 
-import gymnasium as gym
 import numpy as np
-from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.vec_env import DummyVecEnv, VecTransposeImage
+from stable_baselines3.common.callbacks import BaseCallback
 
-import epuck_gym  # noqa: F401  (registers EpuckProximity-v0 and EpuckCamera-v0)
-from sb3_bdpi import BDPI, TRANSFER_SETTINGS
-from sb3_bdpi.common.callbacks import evaluate_advised_policy
-from sb3_bdpi.common.torch_layers import PooledImageExtractor
+from epuck_gym import ACTION_NAMES, evaluate_fixed_poses  # registers the envs
+
+FORWARD = ACTION_NAMES.index("accelerate both")
+
+
+class PrintProgress(BaseCallback):
+    """One line every ``every`` env steps: steps, speed, and the last training episodes' return."""
+
+    def __init__(self, name: str, every: int) -> None:
+        super().__init__()
+        self.name, self.every = name, every
+
+    def _on_training_start(self) -> None:
+        self.start = time.perf_counter()
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps % self.every == 0:
+            rate = self.num_timesteps / (time.perf_counter() - self.start)
+            returns = [e["r"] for e in self.model.ep_info_buffer]
+            recent = f", training episodes' mean return {np.mean(returns[-5:]):6.1f}" if returns else ""
+            print(f"  [{self.name}] {self.num_timesteps:6d} steps, {rate:4.1f} env steps/s{recent}", flush=True)
+        return True
+
+
+def train(name: str, steps: int, seed: int, tensorboard_log: str | None, **advice) -> BDPI:
+    settings = dict(CAMERA_SETTINGS) if advice else {k: v for k, v in CAMERA_SETTINGS.items() if "advice" not in k}
+    model = BDPI("CnnPolicy", "EpuckCamera-v0", **settings, **advice, tensorboard_log=tensorboard_log, seed=seed)
+    print(f"training the camera policy {name} ({steps} env steps):", flush=True)
+    model.learn(steps, callback=PrintProgress(name, every=max(steps // 10, 1)), tb_log_name=f"BDPI_camera_{name}")
+    return model
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=2000, help="training env steps (default 2000)")
+    parser.add_argument("--steps", type=int, default=5000, help="training env steps per camera policy")
     parser.add_argument("--advisor", default="epuck_gym:BraitenbergController", help="advisor spec or .zip path")
-    parser.add_argument("--setting", default="both", choices=list(TRANSFER_SETTINGS), help="the paper's setting")
-    parser.add_argument("--episodes", type=int, default=3, help="evaluation episodes (500 steps each)")
-    parser.add_argument("--out", default="transfer_demo_camera.zip", help="where to save the camera policy")
+    parser.add_argument("--poses", type=int, default=5, help="fixed start poses of the deployment (500 steps each)")
+    parser.add_argument("--out", default="transfer_demo_camera.zip", help="where to save the advised camera policy")
     parser.add_argument("--tensorboard-log", default="runs", help="TensorBoard folder ('' to disable)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
+    tb = args.tensorboard_log or None
+    with_transfer = train("with transfer", args.steps, args.seed, tb, advisor=args.advisor)
+    with_transfer.save(args.out)
+    without = train("without transfer", args.steps, args.seed, tb)
 
-    # Small, CPU-friendly settings (the paper's camera run uses 16 critics and batch 256)
-    model = BDPI(
-        "CnnPolicy",
-        "EpuckCamera-v0",
-        advisor=args.advisor,
-        **TRANSFER_SETTINGS[args.setting],
-        n_critics=4,
-        batch_size=64,
-        critic_epochs=1,
-        actor_epochs=1,
-        learning_rate=3e-4,
-        learning_starts=64,
-        # A fixed 12x16 thumbnail of each frame instead of a CNN: fast on a CPU
-        policy_kwargs=dict(net_arch=[64], features_extractor_class=PooledImageExtractor),
-        tensorboard_log=args.tensorboard_log or None,
-        seed=args.seed,
-        verbose=0,
-    )
-    start = time.perf_counter()
-    model.learn(args.steps, progress_bar=False, tb_log_name=f"BDPI_camera_{args.setting}")
-    train_s = time.perf_counter() - start
-    model.save(args.out)
-    print(f"trained {args.steps} steps in {train_s:.0f} s ({args.steps / train_s:.1f} env steps/s), saved {args.out}")
-
-    eval_env = VecTransposeImage(DummyVecEnv([lambda: gym.make("EpuckCamera-v0")]))
-    advised, _ = evaluate_advised_policy(model, eval_env, args.episodes, deterministic=False)
-    alone, _ = evaluate_policy(model, eval_env, args.episodes, deterministic=False, return_episode_rewards=True)
-    print(f"camera policy + advisor (lab):      mean return {np.mean(advised):7.1f} over {args.episodes} episodes")
-    print(f"camera policy alone (deployment):   mean return {np.mean(alone):7.1f} over {args.episodes} episodes")
-    deployed = BDPI.load(args.out)  # deployment needs only the saved camera policy
-    obs = eval_env.reset()
-    action, _ = deployed.predict(obs, deterministic=True)
-    print(f"reloaded {args.out}: predict() on a camera frame -> action {int(action[0])} (no advisor involved)")
-    eval_env.close()
+    deployed = BDPI.load(args.out)  # deployment needs only the saved camera policy: no advisor, no sensors
+    print(f"\ndeployed alone (greedy, no advisor) from {args.poses} fixed start poses:")
+    for name, policy in (
+        ("with transfer", lambda obs, info: deployed.predict(obs, deterministic=True)[0]),
+        ("without transfer", lambda obs, info: without.predict(obs, deterministic=True)[0]),
+        ("always forward", lambda obs, info: FORWARD),
+    ):
+        result = evaluate_fixed_poses("EpuckCamera-v0", policy, args.poses)
+        turns = 1.0 - result.action_shares(len(ACTION_NAMES))[FORWARD]
+        print(f"  {name:17s} mean return {result.returns.mean():6.1f}, turns or brakes in {turns:4.0%} of its steps")
+    print(f"(the advised camera policy is saved in {args.out})")
 
 
 if __name__ == "__main__":

@@ -17,6 +17,12 @@ TRANSFER_SETTINGS = {
     "both": dict(acting_advice=True, learning_advice=0.01),
 }
 
+# The camera learner's deployment profile, chosen by measurement (docs/results.md); the same
+# values as hyperparams/bdpi_camera_deploy.yml. With CnnPolicy's defaults (RobotCameraCNN,
+# critics on bootstrap resamples of one minibatch) and the paper's 16 critics and batch 256:
+# BDPI("CnnPolicy", "EpuckCamera-v0", advisor=..., **CAMERA_SETTINGS)
+CAMERA_SETTINGS = dict(learning_rate=1e-4, critic_epochs=1, actor_epochs=1, acting_advice=True, learning_advice=0.3)
+
 __version__ = "0.1.0"
 
-__all__ = ["BDPI", "TRANSFER_SETTINGS", "CnnPolicy", "MlpPolicy", "MultiInputPolicy", "__version__"]
+__all__ = ["BDPI", "CAMERA_SETTINGS", "TRANSFER_SETTINGS", "CnnPolicy", "MlpPolicy", "MultiInputPolicy", "__version__"]

@@ -160,8 +160,30 @@ def test_image_like_input(normalize_images):
     )
     kwargs = {**TINY, "policy_kwargs": policy_kwargs, "seed": 1}
     if normalize_images:
-        with pytest.raises(AssertionError):
+        with pytest.raises(ValueError, match="normalize_images=False"):
             BDPI("CnnPolicy", vec_env, **kwargs).learn(64)
     else:
         model = BDPI("CnnPolicy", vec_env, **kwargs).learn(64)
         assert model._n_updates > 0 and model.replay_buffer.observations.dtype == np.float32
+
+
+def test_cnn_policy_defaults_to_the_small_encoder_and_one_shared_minibatch(tmp_path):
+    """CnnPolicy's defaults are the fast camera step: RobotCameraCNN, and the critics on
+    bootstrap resamples of one minibatch; vector policies keep the papers' independent
+    minibatches; an explicit choice wins, and a saved model keeps what it trained with."""
+    from stable_baselines3.common.torch_layers import NatureCNN
+
+    from sb3_bdpi.common.torch_layers import RobotCameraCNN
+
+    env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=3)
+    model = BDPI("CnnPolicy", env, seed=0, **KWARGS)
+    assert isinstance(model.policy.critic.features_extractor, RobotCameraCNN)
+    assert isinstance(model.policy.actor.features_extractor, RobotCameraCNN)
+    assert model.critic_sampling == "bootstrap"
+    model.save(tmp_path / "cnn.zip")
+    assert BDPI.load(tmp_path / "cnn.zip").critic_sampling == "bootstrap"
+    assert BDPI("MlpPolicy", "CartPole-v1", **TINY).critic_sampling == "independent"
+    explicit = BDPI("CnnPolicy", env, critic_sampling="independent", **KWARGS)
+    assert explicit.critic_sampling == "independent"
+    nature = BDPI("CnnPolicy", env, **{**TINY, "policy_kwargs": dict(features_extractor_class=NatureCNN)})
+    assert isinstance(nature.policy.critic.features_extractor, NatureCNN)

@@ -403,3 +403,18 @@ def test_build_command_builds_and_names_the_library():
     result = subprocess.run([sys.executable, "-m", "sb3_bdpi.build"], capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     assert "the C++ kernels are ready" in result.stdout and ".so" in result.stdout
+
+
+def test_backend_auto_takes_the_reference_for_a_cnn_without_compiling_or_warning(monkeypatch):
+    """The kernels never cover a trainable encoder: a CnnPolicy user gets the reference, no
+    compile and no warning (with backend='native' it is an error, tested above)."""
+    from stable_baselines3.common.envs import FakeImageEnv
+
+    built = []
+    monkeypatch.setattr(native, "library", lambda: built.append(1))
+    env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=1)
+    model = BDPI("CnnPolicy", env, n_critics=2, batch_size=8, learning_starts=8, critic_epochs=1, actor_epochs=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        model.learn(16)
+    assert type(model.fits).__name__ == "PyTorchFits" and not built

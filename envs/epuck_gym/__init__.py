@@ -11,6 +11,7 @@ from epuck_gym.envs.core import BaseRobot, BaseRoom, BaseTask, EpuckEnv
 from epuck_gym.envs.robot import Epuck
 from epuck_gym.envs.room import Room
 from epuck_gym.envs.task import ACTION_NAMES, NavigationTask
+from epuck_gym.evaluation import POSE_SEED, FixedPoseEvaluation, controller_states, evaluate_fixed_poses
 
 __all__ = [
     "ACTION_NAMES",
@@ -20,8 +21,12 @@ __all__ = [
     "BraitenbergController",
     "Epuck",
     "EpuckEnv",
+    "FixedPoseEvaluation",
     "NavigationTask",
+    "POSE_SEED",
     "Room",
+    "controller_states",
+    "evaluate_fixed_poses",
 ]
 __version__ = "0.1.0"
 

@@ -30,7 +30,7 @@ from sb3_bdpi.common.transfer import Transfer
 
 SelfBDPI = TypeVar("SelfBDPI", bound="BDPI")
 ACTOR_UPDATES = ("sequential", "joint")
-CRITIC_SAMPLINGS = ("independent", "bootstrap")
+CRITIC_SAMPLINGS = ("auto", "independent", "bootstrap")
 
 
 class BDPI(OffPolicyAlgorithm):
@@ -67,7 +67,9 @@ class BDPI(OffPolicyAlgorithm):
         every critic a bootstrap resample of it (``batch_size`` rows drawn with replacement), as
         Bootstrapped DQN shares one minibatch among its heads: each distinct observation is
         encoded once for all critics, N_c times fewer frames through a CNN, at the price of less
-        independent critics (they share most of their samples)
+        independent critics (they share most of their samples). ``"auto"`` (the default):
+        ``"bootstrap"`` when the critics' features extractor has parameters (a CNN, where
+        encoding frames is most of the step), ``"independent"`` otherwise (MLPs on vectors)
     :param n_critic_iterations: N_t, iterations of (swap Q^A and Q^B, compute the target, fit Q^A)
         per training epoch
     :param critic_alpha: alpha of the critic update (Eq. 1), how far the target of the taken action
@@ -135,7 +137,7 @@ class BDPI(OffPolicyAlgorithm):
         train_freq: int | tuple[int, str] = 1,
         gradient_steps: int = 1,
         n_critics: int = 16,
-        critic_sampling: str = "independent",
+        critic_sampling: str = "auto",
         n_critic_iterations: int = 1,
         critic_alpha: float = 0.2,
         actor_lambda: float = 0.05,
@@ -248,6 +250,9 @@ class BDPI(OffPolicyAlgorithm):
         else:
             self.transfer.restore()  # a loaded model's advisor spec, resolved again (or stated missing)
         self.transfer.check_actions(int(self.action_space.n))  # type: ignore[union-attr]
+        if self.critic_sampling == "auto":
+            # Where a trainable encoder dominates the step, encode each distinct frame once
+            self.critic_sampling = "bootstrap" if self.policy.critic_features_trainable else "independent"
         self.fits: PyTorchFits | None = None  # chosen by backend at the first learn()
 
     # ----------------------------------------------------------------------------------------

@@ -180,7 +180,9 @@ class NativeFits(PyTorchFits):
 
 def make_fits(backend: str, policy: BDPIPolicy) -> PyTorchFits:
     """The fits of ``backend``: ``"auto"`` (C++ where it covers the model and a compiler is
-    there, else the reference, saying why once), ``"native"`` (C++ or an error), ``"pytorch"``."""
+    there, else the reference, saying why once; silently the reference for a trainable
+    features extractor, which the kernels never cover), ``"native"`` (C++ or an error),
+    ``"pytorch"``."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     policy.use_native_forward(False)
@@ -189,6 +191,10 @@ def make_fits(backend: str, policy: BDPIPolicy) -> PyTorchFits:
     if policy.device.type != "cpu":
         if backend == "native":
             raise ValueError(f"backend='native' runs on the CPU, the model is on {policy.device}")
+        return PyTorchFits(policy)
+    if backend == "auto" and policy.critic_features_trainable and policy.actor_features_trainable:
+        # The kernels never cover a trainable encoder (a CNN): the reference is the implementation
+        # there, so nothing is compiled and there is nothing to warn about
         return PyTorchFits(policy)
     if native.library() is None:
         if backend == "native":

@@ -12,7 +12,6 @@ from stable_baselines3.common.torch_layers import (
     BaseFeaturesExtractor,
     CombinedExtractor,
     FlattenExtractor,
-    NatureCNN,
     create_mlp,
 )
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
@@ -20,6 +19,7 @@ from torch import nn
 
 from sb3_bdpi.bdpi import native
 from sb3_bdpi.bdpi.ensemble import EnsembleMLP, Layer, mlp_t, stacked_forward
+from sb3_bdpi.common.torch_layers import RobotCameraCNN
 
 # The actor's logits stay within this range of their maximum: probabilities >= e^-40 / |A|
 LOGIT_RANGE = 40.0
@@ -174,6 +174,9 @@ class BDPIPolicy(BasePolicy):
             optimizer_kwargs=optimizer_kwargs,
             normalize_images=normalize_images,
         )
+        if not normalize_images and issubclass(features_extractor_class, RobotCameraCNN):
+            # As SB3 does for NatureCNN: float images in [0, 1] pass the extractor's check
+            self.features_extractor_kwargs.update(dict(normalized_image=True))
         if net_arch is None:
             net_arch = [100]
         if isinstance(net_arch, dict):
@@ -272,11 +275,13 @@ MlpPolicy = BDPIPolicy
 
 
 class CnnPolicy(BDPIPolicy):
-    """BDPI policy for image observations: :class:`BDPIPolicy` with the NatureCNN features
-    extractor by default. Takes the same arguments."""
+    """BDPI policy for image observations: :class:`BDPIPolicy` with the
+    :class:`~sb3_bdpi.common.torch_layers.RobotCameraCNN` features extractor by default, a
+    small encoder sized for robot-camera frames on a CPU (pass ``NatureCNN`` for Atari-sized
+    screens). Takes the same arguments."""
 
     def __init__(
-        self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN, **kwargs: Any
+        self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = RobotCameraCNN, **kwargs: Any
     ) -> None:
         super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
 

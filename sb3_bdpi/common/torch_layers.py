@@ -50,11 +50,16 @@ class RobotCameraCNN(BaseFeaturesExtractor):
 
     :param observation_space: a channel-first image space (SB3 transposes channel-last images)
     :param features_dim: number of features
+    :param normalized_image: whether the observations are already images scaled to [0, 1]
+        (the policy's ``normalize_images=False`` sets it, as SB3 does for NatureCNN)
     """
 
-    def __init__(self, observation_space: spaces.Box, features_dim: int = 64) -> None:
-        if not is_image_space(observation_space, check_channels=False, normalized_image=False):
-            raise ValueError(f"RobotCameraCNN needs an image observation space, got {observation_space}")
+    def __init__(self, observation_space: spaces.Box, features_dim: int = 64, normalized_image: bool = False) -> None:
+        if not is_image_space(observation_space, check_channels=False, normalized_image=normalized_image):
+            raise ValueError(
+                f"RobotCameraCNN needs a uint8 image observation space (values 0-255), got {observation_space}; "
+                "for images already scaled to [0, 1], pass policy_kwargs=dict(normalize_images=False)"
+            )
         super().__init__(observation_space, features_dim)
         self.cnn = nn.Sequential(
             nn.Conv2d(observation_space.shape[0], 16, kernel_size=4, stride=4),

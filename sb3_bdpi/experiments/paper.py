@@ -15,9 +15,9 @@ skipped, so an interrupted experiment resumes where it stopped. The zoo's evalua
 (``eval/mean_reward``, ``evaluations.npz``) is the camera policy alone, i.e. its deployment return.
 
 CPU profile (the default): the camera renders 16x12 frames whose pixels are the policy's
-features (an MLP per critic), instead of 64x48 frames through NatureCNN, which at the paper's
-16 critics x 256 transitions costs ~2 s per env step on 2 cores (``benchmarks/bench_camera.py``:
-31 vs 0.6 env steps/s); ``--cnn`` keeps NatureCNN on 64x48.
+features (an MLP per critic). ``--cnn`` trains on the env's 64x48 frames with ``CnnPolicy``'s
+default encoder (``RobotCameraCNN``, critics on bootstrap resamples of one minibatch; ~15 env
+steps/s alone on 2 cores, ``benchmarks/bench_camera.py``; NatureCNN would be 0.4).
 """
 
 from __future__ import annotations
@@ -159,7 +159,7 @@ def main(argv: list[str] | None = None) -> None:
         "OUT must be on a filesystem that the workers share at the same path",
     )
     parser.add_argument("--quick", action="store_true", help="tiny budgets and settings, one seed: for CI")
-    parser.add_argument("--cnn", action="store_true", help="64x48 camera and NatureCNN (the paper's kind; slow)")
+    parser.add_argument("--cnn", action="store_true", help="64x48 camera through CnnPolicy's convolutional encoder")
     parser.add_argument("--results-md", type=Path, default=None, help="where to write the report (default OUT)")
     args = parser.parse_args(argv)
     if args.quick:

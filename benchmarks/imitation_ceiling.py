@@ -1,0 +1,86 @@
+"""The imitation ceiling: BDPI's camera actor trained by supervised learning to match the advisor.
+
+Usage: python benchmarks/imitation_ceiling.py --out imitation.zip [--steps 15000] [--epochs 10] [--seed 0]
+then:  python benchmarks/deployed_actions.py imitation.zip
+
+What transfer could give at best if the camera actor only copied its advisor: the frames an
+advised run sees (here the camera room driven by the scripted BraitenbergController, sampled,
+i.e. what acting-time advice does when the advisor is the controller), each labelled with the
+controller's action probabilities computed from ``info["proximity"]``. The network is the actor
+of ``BDPI("CnnPolicy", ..., policy_kwargs=POLICY_KWARGS)``, the shape the camera runs train,
+fitted by cross-entropy to those probabilities with Adam. The result is saved as an ordinary
+BDPI zip (critics untrained: ``predict`` only uses the actor), so ``deployed_actions.py``
+evaluates it exactly as it evaluates the RL runs. Prints held-out accuracy (the controller's
+most likely action, on the last 20% of the frames, which come from later episodes) against
+"always accelerate both".
+"""
+
+from __future__ import annotations
+
+# isort: off
+import sb3_bdpi  # noqa: F401  (before torch: sets OMP_WAIT_POLICY=PASSIVE for runs that share the cores)
+from sb3_bdpi import BDPI
+from sb3_bdpi.common.torch_layers import RobotCameraCNN
+
+# isort: on
+import argparse
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+import epuck_gym
+from epuck_gym import ACTION_NAMES, controller_states
+
+POLICY_KWARGS = dict(net_arch=[100], features_extractor_class=RobotCameraCNN)
+FORWARD = ACTION_NAMES.index("accelerate both")
+
+
+def advised_frames(steps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Camera frames of controller-driven episodes and the controller's probabilities there."""
+    frames, proximity = controller_states("EpuckCamera-v0", steps, seed)
+    return frames, epuck_gym.BraitenbergController()(proximity)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, required=True, help="where to save the BDPI zip")
+    parser.add_argument("--steps", type=int, default=15_000, help="advised frames (the RL runs' budget)")
+    parser.add_argument("--epochs", type=int, default=10)
+    parser.add_argument("--batch-size", type=int, default=256)
+    parser.add_argument("--learning-rate", type=float, default=1e-3)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    t0 = time.perf_counter()
+    frames, advice = advised_frames(args.steps, args.seed)
+    print(f"{len(frames)} advised frames in {time.perf_counter() - t0:.0f} s", flush=True)
+
+    model = BDPI("CnnPolicy", gym.make("EpuckCamera-v0"), policy_kwargs=POLICY_KWARGS, seed=args.seed, device="cpu")
+    policy = model.policy
+    split = int(0.8 * len(frames))
+    obs = th.as_tensor(frames).permute(0, 3, 1, 2)  # HWC frames, as SB3's VecTransposeImage gives them
+    target = th.as_tensor(advice)
+    optimizer = th.optim.Adam(policy.actor.parameters(), lr=args.learning_rate)
+    generator = th.Generator().manual_seed(args.seed)
+    t0 = time.perf_counter()
+    for epoch in range(args.epochs):
+        for batch in th.randperm(split, generator=generator).split(args.batch_size):
+            pi = policy.action_probabilities(obs[batch])
+            loss = -(target[batch] * pi.clamp_min(1e-8).log()).sum(dim=1).mean()
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+        with th.no_grad():
+            greedy = policy.action_probabilities(obs[split:]).argmax(dim=1)
+        accuracy = float((greedy == target[split:].argmax(dim=1)).float().mean())
+        print(f"epoch {epoch + 1}: loss {loss.item():.3f}, held-out accuracy {accuracy:.3f}", flush=True)
+    forward = float((target[split:].argmax(dim=1) == FORWARD).float().mean())
+    print(f"trained in {time.perf_counter() - t0:.0f} s; 'always accelerate both' held-out accuracy {forward:.3f}")
+    model.save(args.out)
+    print(f"saved {args.out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,87 @@
+"""Evaluation from fixed start poses: the same episodes for every policy that is compared.
+
+A seeded reset places the robot at a pose that depends only on the seed, so env seeds
+``POSE_SEED, POSE_SEED + 1, ...`` are a fixed set of start poses. Policies are plain callables
+``policy(observation, info) -> action``, so that a scripted controller, a trained agent and a
+constant baseline are measured the same way (no learning library needed).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+POSE_SEED = 1000  # first env seed of the fixed start poses; away from the seeds runs train on
+
+Policy = Callable[[Any, dict], int]
+
+
+@dataclass
+class FixedPoseEvaluation:
+    """One return per start pose, and every action taken."""
+
+    returns: np.ndarray
+    actions: np.ndarray
+
+    def action_shares(self, n_actions: int) -> np.ndarray:
+        return np.bincount(self.actions, minlength=n_actions) / max(len(self.actions), 1)
+
+
+def evaluate_fixed_poses(env: gym.Env | str, policy: Policy, poses: int = 10, **env_kwargs: Any) -> FixedPoseEvaluation:
+    """Run ``policy`` for one full episode from each of ``poses`` fixed start poses.
+
+    :param env: an env id (made with ``env_kwargs``, closed afterwards) or an env
+    """
+    if poses < 1:
+        raise ValueError(f"poses must be >= 1, got {poses}")
+    owned = isinstance(env, str)
+    env = gym.make(env, **env_kwargs) if owned else env
+    returns, actions = [], []
+    try:
+        for k in range(poses):
+            obs, info = env.reset(seed=POSE_SEED + k)
+            total, done = 0.0, False
+            while not done:
+                action = int(policy(obs, info))
+                actions.append(action)
+                obs, reward, terminated, truncated, info = env.step(action)
+                total += float(reward)
+                done = terminated or truncated
+            returns.append(total)
+    finally:
+        if owned:
+            env.close()
+    return FixedPoseEvaluation(np.asarray(returns), np.asarray(actions, dtype=np.int64))
+
+
+def controller_states(
+    env: str, steps: int, seed: int = 0, random_share: float = 0.0, **env_kwargs: Any
+) -> tuple[np.ndarray, np.ndarray]:
+    """Observations and ``info["proximity"]`` along episodes driven by the BraitenbergController.
+
+    Actions are sampled from the controller's probabilities, or uniformly with probability
+    ``random_share`` (so that the robot also meets walls head-on). Used for probe states and
+    imitation datasets: whatever observes the room, the controller's labels come from proximity.
+    """
+    from epuck_gym.controller import BraitenbergController
+
+    environment = gym.make(env, **env_kwargs)
+    controller = BraitenbergController()
+    rng = np.random.default_rng(seed)
+    n_actions = int(environment.action_space.n)
+    observations, proximity = [], []
+    obs, info = environment.reset(seed=seed)
+    for _ in range(steps):
+        observations.append(obs)
+        proximity.append(info["proximity"])
+        random_action = rng.random() < random_share
+        action = int(rng.integers(n_actions)) if random_action else controller.predict(info["proximity"], rng)
+        obs, _, terminated, truncated, info = environment.step(action)
+        if terminated or truncated:
+            obs, info = environment.reset()
+    environment.close()
+    return np.asarray(observations), np.asarray(proximity, dtype=np.float32)

@@ -4,9 +4,9 @@
 
 16 critics, minibatches of 256, 1 critic and 1 actor epoch, CnnPolicy on 48x64 RGB frames,
 with the NatureCNN encoder (the paper's kind of network); with RobotCameraCNN (a small encoder
-for robot-camera frames), the critics' minibatches independent (the paper's) or bootstrap
-resamples of one shared minibatch (``critic_sampling="bootstrap"``: each distinct frame
-encoded once); with the parameter-free PooledImageExtractor (a 12x16 thumbnail of the 64x48
+for robot-camera frames), the critics' minibatches independent (the paper's); CnnPolicy's
+defaults (RobotCameraCNN, and the critics on bootstrap resamples of one shared minibatch:
+each distinct frame encoded once); with the parameter-free PooledImageExtractor (a 12x16 thumbnail of the 64x48
 frame); and with a 16x12 camera whose pixels are the features (the experiment's CPU profile).
 The bare env step rate (64x48) is printed as the baseline, and each rate as a fraction of it.
 """
@@ -21,7 +21,7 @@ import warnings
 
 import gymnasium as gym
 import torch as th
-from stable_baselines3.common.torch_layers import FlattenExtractor
+from stable_baselines3.common.torch_layers import FlattenExtractor, NatureCNN
 
 import epuck_gym  # noqa: F401  (registers the environments)
 from sb3_bdpi import BDPI
@@ -30,10 +30,11 @@ from sb3_bdpi.common.torch_layers import PooledImageExtractor, RobotCameraCNN
 PAPER_CAMERA = dict(n_critics=16, batch_size=256, critic_epochs=1, actor_epochs=1, learning_rate=1e-6)
 SMALL_CNN = dict(net_arch=[100], features_extractor_class=RobotCameraCNN)
 # (camera resolution width x height, policy_kwargs, BDPI kwargs)
+INDEPENDENT = dict(critic_sampling="independent")
 ENCODERS = {
-    "NatureCNN": ((64, 48), dict(net_arch=[100]), {}),
-    "RobotCameraCNN": ((64, 48), SMALL_CNN, {}),
-    "RobotCameraCNN, bootstrap": ((64, 48), SMALL_CNN, dict(critic_sampling="bootstrap")),
+    "NatureCNN": ((64, 48), dict(net_arch=[100], features_extractor_class=NatureCNN), INDEPENDENT),
+    "RobotCameraCNN": ((64, 48), SMALL_CNN, INDEPENDENT),
+    "CnnPolicy default (RobotCameraCNN, bootstrap)": ((64, 48), dict(net_arch=[100]), {}),
     "PooledImageExtractor 12x16": ((64, 48), dict(net_arch=[100], features_extractor_class=PooledImageExtractor), {}),
     "16x12 camera, flattened": ((16, 12), dict(net_arch=[100], features_extractor_class=FlattenExtractor), {}),
 }
@@ -56,9 +57,9 @@ def main() -> None:
     args = parser.parse_args()
     warnings.filterwarnings("ignore")
     print(f"torch {th.__version__}, {th.get_num_threads()} threads")
-    print(f"{'variant':<40}{'env steps/s':>12}{'/ env alone':>12}")
+    print(f"{'variant':<52}{'env steps/s':>12}{'/ env alone':>12}")
     alone = env_steps_per_second()
-    print(f"{'env alone (random actions)':<40}{alone:>12.0f}")
+    print(f"{'env alone (random actions)':<52}{alone:>12.0f}")
     for name in args.encoders:
         (width, height), policy_kwargs, kwargs = ENCODERS[name]
         env = gym.make("EpuckCamera-v0", camera_width=width, camera_height=height)
@@ -67,7 +68,7 @@ def main() -> None:
         start = time.perf_counter()
         model.learn(args.steps, reset_num_timesteps=False)
         rate = args.steps / (time.perf_counter() - start)
-        print(f"{'BDPI, ' + name:<40}{rate:>12.2f}{'1/' + format(alone / rate, '.0f'):>12}", flush=True)
+        print(f"{'BDPI, ' + name:<52}{rate:>12.2f}{'1/' + format(alone / rate, '.0f'):>12}", flush=True)
 
 
 if __name__ == "__main__":

@@ -16,7 +16,10 @@ zoo's evaluation does. Each model gets, on the frame size it was trained on:
   room);
 - "turns or brakes": the share of probe states whose action is not "accelerate both"
   (0 = drives forward everywhere, i.e. ignores what it sees);
-- "agrees": the share of probe states where it picks the controller's most likely action.
+- "agrees": the share of probe states where it picks the controller's most likely action;
+- "critics agree": the share of its N_c critics whose greedy action (argmax of Q^A) is the
+  critics' most common one, averaged over probe states (1 = the ensemble acts as one critic;
+  how independent the critics stay, e.g. under ``critic_sampling="bootstrap"``).
 
 Baselines on the same poses, in the same run: the controller itself (sampled) and "always
 accelerate both". A trained proximity model is run on EpuckProximity-v0 from the same poses.
@@ -64,6 +67,17 @@ def action_columns(actions: np.ndarray, controller_actions: np.ndarray) -> dict[
     columns["turns or brakes"] = 1.0 - float(shares[FORWARD])
     columns["agrees"] = float(np.mean(actions == controller_actions))
     return columns
+
+
+def critics_agreement(model: BDPI, obs: np.ndarray) -> float:
+    """Mean share of the critics whose greedy action is the critics' plurality action."""
+    policy = model.policy
+    with th.no_grad():
+        batch, _ = policy.obs_to_tensor(obs)
+        rows = th.arange(len(obs)).expand(policy.n_critics, -1)
+        greedy = policy.critic(policy.critic_features(batch, rows=rows)).argmax(dim=-1)  # (N_c, B)
+    counts = th.nn.functional.one_hot(greedy, int(model.action_space.n)).sum(dim=0)  # (B, |A|)
+    return float((counts.max(dim=1).values / policy.n_critics).mean())
 
 
 def baselines(controller: epuck_gym.BraitenbergController, seed: int) -> list[tuple[str, Callable]]:
@@ -122,9 +136,10 @@ def main() -> None:
         returns = evaluate_fixed_poses(env_id, deployed, args.poses, **kwargs).returns
         actions, _ = model.predict(obs, deterministic=True)
         row = {"model": label, "env": where, "return": returns.mean(), "min": returns.min()}
-        rows.append(row | action_columns(np.asarray(actions), controller_actions))
+        row |= action_columns(np.asarray(actions), controller_actions)
+        rows.append(row | {"critics agree": critics_agreement(model, obs)})
         print(f"done: {label}", flush=True)
-    columns = ["model", "env", "return", "min", *ACTION_NAMES, "turns or brakes", "agrees"]
+    columns = ["model", "env", "return", "min", *ACTION_NAMES, "turns or brakes", "agrees", "critics agree"]
     print(f"\n{args.poses} fixed start poses (env seeds {POSE_SEED}..), {args.steps} probe states (seed {args.seed})\n")
     print("| " + " | ".join(columns) + " |")
     print("|---|---|" + "---:|" * (len(columns) - 2))

@@ -21,7 +21,7 @@ TRANSFER_SETTINGS = {
 # values as hyperparams/bdpi_camera_deploy.yml. With CnnPolicy's defaults (RobotCameraCNN,
 # critics on bootstrap resamples of one minibatch) and the paper's 16 critics and batch 256:
 # BDPI("CnnPolicy", "EpuckCamera-v0", advisor=..., **CAMERA_SETTINGS)
-CAMERA_SETTINGS = dict(learning_rate=1e-4, critic_epochs=1, actor_epochs=1, acting_advice=True, learning_advice=0.3)
+CAMERA_SETTINGS = dict(learning_rate=1e-4, critic_epochs=1, actor_epochs=1, acting_advice=True, learning_advice=0.5)
 
 __version__ = "0.1.0"
 

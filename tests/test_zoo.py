@@ -216,6 +216,18 @@ def test_shipped_files() -> None:
     assert settings == {"acting": (True, 0.0), "learning": (False, 0.03), "both": (True, 0.01)}
 
 
+def test_the_deployment_profile_is_camera_settings() -> None:
+    """hyperparams/bdpi_camera_deploy.yml and sb3_bdpi.CAMERA_SETTINGS say the same, with the
+    scripted controller as default advisor and the paper's ensemble and minibatch."""
+    from sb3_bdpi import CAMERA_SETTINGS
+
+    with open(zoo.shipped_conf("bdpi_camera_deploy")) as f:
+        entry = yaml.safe_load(f)["EpuckCamera-v0"]
+    assert {key: entry[key] for key in CAMERA_SETTINGS} == CAMERA_SETTINGS
+    assert entry["advisor"] == "epuck_gym:BraitenbergController" and entry["policy"] == "CnnPolicy"
+    assert (entry["n_critics"], entry["batch_size"]) == (16, 256)
+
+
 @pytest.mark.parametrize(("conf", "env_id"), shipped_entries())
 def test_every_shipped_entry_builds_a_model(conf: str, env_id: str, tmp_path: Path) -> None:
     """The zoo's own preprocessing turns each entry into a BDPI model (not trained)."""

@@ -2,7 +2,7 @@
 
 Usage:
     python benchmarks/deployed_actions.py results/paper            # every final model of an experiment
-    python benchmarks/deployed_actions.py run1/best_model.zip ...  # any BDPI zips
+    python benchmarks/deployed_actions.py run1/best_model.zip ...  # any BDPI zips, or LABEL=ZIP
     [--poses 10] [--steps 2000] [--seed 0] [--csv out.csv]
 
 A policy is "deployed" when it acts alone: ``predict(deterministic=True)``, no advisor, as the
@@ -89,12 +89,14 @@ def baselines(controller: epuck_gym.BraitenbergController, seed: int) -> list[tu
     ]
 
 
-def find_models(paths: list[Path]) -> list[tuple[str, Path]]:
+def find_models(paths: list[str]) -> list[tuple[str, Path]]:
     """(label, zip) pairs: zips as given, experiment folders as their final models."""
     found = []
-    for path in paths:
+    for given in paths:
+        label, sep, name = str(given).rpartition("=")
+        path = Path(name)
         if path.suffix == ".zip":
-            found.append((str(path), path))
+            found.append((label if sep else name, path))
             continue
         models = sorted((path / "runs").glob("*/seed*/bdpi/*_1/*-v0.zip"))
         if not models:
@@ -106,7 +108,7 @@ def find_models(paths: list[Path]) -> list[tuple[str, Path]]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("paths", type=Path, nargs="+", help="BDPI zips or an experiment's --out folder")
+    parser.add_argument("paths", nargs="+", help="BDPI zips (LABEL=ZIP to name one) or an experiment's --out folder")
     parser.add_argument("--poses", type=int, default=10, help="fixed start poses for the return")
     parser.add_argument("--steps", type=int, default=2000, help="probe states to collect")
     parser.add_argument("--seed", type=int, default=0, help="seed of the probe episodes and the controller")

@@ -1,0 +1,59 @@
+"""The scripts that measure deployment (benchmarks/deployed_actions.py, imitation_ceiling.py)."""
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import pytest
+
+import epuck_gym  # noqa: F401  (registers the environments)
+from sb3_bdpi import BDPI
+
+BENCHMARKS = Path(__file__).parents[1] / "benchmarks"
+
+
+def run(script: str, *args: str) -> str:
+    command = [sys.executable, str(BENCHMARKS / script), *args]
+    return subprocess.run(command, capture_output=True, text=True, timeout=600, check=True).stdout
+
+
+def test_deployed_actions_measures_a_model_beside_its_baselines(tmp_path):
+    env = gym.make("EpuckCamera-v0", camera_width=16, camera_height=12)
+    BDPI("CnnPolicy", env, n_critics=4, seed=0).save(tmp_path / "camera.zip")
+    out = tmp_path / "deployed.csv"
+    run(
+        "deployed_actions.py",
+        f"untrained={tmp_path / 'camera.zip'}",
+        "--poses",
+        "1",
+        "--steps",
+        "50",
+        "--csv",
+        str(out),
+    )
+    rows = {row["model"]: row for row in csv.DictReader(out.open())}
+    assert set(rows) == {"BraitenbergController (sampled)", "always accelerate both", "untrained"}
+    model = rows["untrained"]
+    assert model["env"] == "EpuckCamera-v0 16x12"  # the frame size the model was made for
+    shares = [float(model[name]) for name in epuck_gym.ACTION_NAMES]
+    assert sum(shares) == pytest.approx(1.0)
+    assert float(model["turns or brakes"]) == pytest.approx(1.0 - float(model["accelerate both"]))
+    assert 0.25 <= float(model["critics agree"]) <= 1.0  # 4 critics: at least one in four agree
+    assert float(rows["always accelerate both"]["return"]) >= float(rows["always accelerate both"]["min"])
+
+
+def test_deployed_actions_names_what_it_expected(tmp_path):
+    command = [sys.executable, str(BENCHMARKS / "deployed_actions.py"), str(tmp_path)]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    assert result.returncode != 0 and "no final models under" in result.stderr
+
+
+def test_imitation_ceiling_saves_a_deployable_bdpi(tmp_path):
+    out = tmp_path / "imitation.zip"
+    stdout = run("imitation_ceiling.py", "--out", str(out), "--steps", "200", "--epochs", "1")
+    assert "held-out accuracy" in stdout
+    model = BDPI.load(out)
+    frame = gym.make("EpuckCamera-v0").reset(seed=0)[0]
+    assert model.action_space.contains(int(model.predict(frame, deterministic=True)[0]))

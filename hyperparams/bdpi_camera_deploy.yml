@@ -1,6 +1,9 @@
 # The deployment profile: a camera-only e-puck that drives the room alone, learned in the lab
 # with transfer from a proximity-sensor advisor (acting and learning time). The same values as
-# sb3_bdpi.CAMERA_SETTINGS. Evidence: docs/results.md, "The camera policy deployed alone".
+# sb3_bdpi.CAMERA_SETTINGS. Evidence: docs/results.md, "The camera policy deployed alone":
+# over 3 seeds, deployed alone (greedy, no advisor) on 10 fixed start poses it scores
+# 215.4 +- 30.5 and turns or brakes in 33% of probe states; the same settings without an
+# advisor 44.1 (always forward); the scripted controller 268.6; imitation of it 206.1.
 #   python -m sb3_bdpi.train --algo bdpi --env EpuckCamera-v0 --conf-file bdpi_camera_deploy
 #   python benchmarks/deployed_actions.py logs/bdpi/EpuckCamera-v0_1/EpuckCamera-v0.zip
 # Default advisor: the env package's scripted Braitenberg controller (276 deployed greedy on the
@@ -8,7 +11,8 @@
 #   -params advisor:"'logs/bdpi/EpuckProximity-v0_1/best_model.zip'"
 EpuckCamera-v0:
   # Budget: 15,000 steps (30 episodes), ~23 min alone on 2 cores, ~45 min beside another run.
-  # All measured runs used it; seed 0 at tl 0.5 scored 244 at 5,000 steps already (zoo eval).
+  # All measured runs used it. At 5,000 steps seeds 1 and 2 scored 156 and 178 on 5 of the
+  # poses, at 2,500 seed 1 scored -2: shorter budgets were not tried for the profile.
   n_timesteps: 15000
   # CnnPolicy's defaults: RobotCameraCNN on the env's 64x48 frames, critic_sampling 'auto' ->
   # 'bootstrap' (one minibatch, a bootstrap resample per critic): ~15 env steps/s at these
@@ -38,5 +42,6 @@ EpuckCamera-v0:
   advisor_obs_key: 'proximity'
   acting_advice: True
   # tl, measured on seed 0 at 15,000 steps, deployed greedy on 10 fixed poses (always forward
-  # 44.1): tl 0.01 (the paper's) 44.1, it drives forward everywhere; tl 0.3: 179.9; tl 0.5: 201.2.
+  # 44.1): tl 0.01 (the paper's) 44.1, it drives forward everywhere; tl 0.3: 179.9; tl 0.5: 201.2
+  # (seeds 1 and 2 at tl 0.5: 222.8 and 222.1). Larger values were not measured.
   learning_advice: 0.5

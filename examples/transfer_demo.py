@@ -1,6 +1,6 @@
 """Train a camera-only e-puck with and without a proximity-sensor advisor, then deploy both alone.
 
-    python examples/transfer_demo.py                    # about 15 minutes on 2 CPU cores
+    python examples/transfer_demo.py                    # about 11 minutes on 2 CPU cores
     python examples/transfer_demo.py --steps 15000 --advisor path/to/proximity_source.zip
 
 The learner sees only 64x48 camera images, through CnnPolicy's defaults (a small CNN, critics on

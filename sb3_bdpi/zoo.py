@@ -276,7 +276,20 @@ def _use_heartbeat_storage() -> None:
             if storage is None:
                 return super().hyperparameters_optimization()
             with _create_study_with(storage):
-                return super().hyperparameters_optimization()
+                try:
+                    return super().hyperparameters_optimization()
+                except ValueError:
+                    # The zoo reports study.best_trial, which does not exist while every finished
+                    # trial of the shared study was pruned or failed: say so instead of crashing
+                    import optuna
+
+                    study = optuna.load_study(study_name=self.study_name, storage=storage)
+                    if study.get_trials(states=(optuna.trial.TrialState.COMPLETE,)):
+                        raise
+                    print(
+                        f"No trial of study {self.study_name!r} has completed yet (every finished "
+                        "trial was pruned or failed): no best trial and no report; run more trials."
+                    )
 
     rl_zoo3.train.ExperimentManager = HeartbeatExperimentManager  # type: ignore[misc]
 

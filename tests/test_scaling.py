@@ -186,7 +186,11 @@ def test_tuning_workers_share_one_study_on_postgresql(postgres, tmp_path):
     start = time.perf_counter()
     workers = [tuning_worker(postgres, logs, steps=200, trials=2) for _ in range(2)]
     for worker in workers:
-        assert worker.wait(240) == 0, [p.read_text()[-3000:] for p in logs.parent.glob("worker-*.log")]
+        code = worker.wait(240)
+        if code != 0:  # pytest shows captured output in full, where it shortens an assertion message
+            for log in logs.parent.glob("worker-*.log"):
+                print(f"==== {log.name}\n{log.read_text()[-6000:]}")
+        assert code == 0, "a tuning worker failed: its log is in the captured output"
     wall = time.perf_counter() - start
 
     trials = optuna.load_study(study_name=STUDY, storage=postgres).get_trials()
@@ -201,6 +205,11 @@ def test_tuning_workers_share_one_study_on_postgresql(postgres, tmp_path):
     # pruning: every trial's first evaluation reached the database, where the successive-halving
     # pruner ranked it among those of both workers (it records the rung in the trial)
     assert all(t.intermediate_values and "completed_rung_0" in t.system_attrs for t in finished)
+    if not any(t.state == TrialState.COMPLETE for t in finished):
+        # The pruner can prune every trial of so short a study: the workers say so, not crash
+        said = [log.read_text() for log in logs.parent.glob("worker-*.log")]
+        assert any("has completed yet" in text for text in said)
+        return
     assert list(logs.glob("bdpi/report_CartPole-v1_2-trials-200-tpe-halving_*.csv"))  # the zoo's report
     print(f"2 workers x 2 trials in {wall:.0f} s; {sum(t.state == TrialState.PRUNED for t in finished)} pruned")
 

@@ -125,12 +125,11 @@ class PyBullet:
 
         The solver warm-starts from cached contact points; after a teleport those stale points
         make the first steps differ by millimetres. Detecting collisions with the body far
-        away clears them.
+        away clears them; it stays there until the caller places it (``reset_base_pose``).
         """
-        position, orientation = p.getBasePositionAndOrientation(body, physicsClientId=self.client_id)
-        p.resetBasePositionAndOrientation(body, [0.0, 0.0, 100.0], orientation, physicsClientId=self.client_id)
+        upright = (0.0, 0.0, 0.0, 1.0)
+        p.resetBasePositionAndOrientation(body, [0.0, 0.0, 100.0], upright, physicsClientId=self.client_id)
         p.performCollisionDetection(physicsClientId=self.client_id)
-        p.resetBasePositionAndOrientation(body, position, orientation, physicsClientId=self.client_id)
 
     def reset_joint(self, body: int, joint: int, angle: float = 0.0, velocity: float = 0.0) -> None:
         p.resetJointState(body, joint, angle, velocity, physicsClientId=self.client_id)

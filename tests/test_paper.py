@@ -22,7 +22,7 @@ def test_quick_profile_runs_all_five_settings_and_resumes(tmp_path):
     assert {r["setting"] for r in rows if r["curve"] == "deployment"} == settings
     assert (out / "paper.png").stat().st_size > 10_000
     report = (out / "results.md").read_text()
-    for label in ("proximity, no transfer", "camera, acting time (tl 0)", "camera, both (tl 0.01)"):
+    for label in ("proximity, no transfer", "camera, acting time (tl 0)", "camera, both (tl 0.5)"):
         assert label in report
     assert "The paper's ranking" in report and "Wall time" in report
 
@@ -79,3 +79,51 @@ def test_runs_start_when_what_they_need_has_finished(tmp_path):
     events.clear()
     grid.run(list(jobs.values()), parallel=2, execute=fake_execute)
     assert events == []
+
+
+def _params(command: list[str]) -> dict[str, str]:
+    """The zoo command's -params, as {key: value}."""
+    given = command[command.index("-params") + 1 :] if "-params" in command else []
+    return dict(p.split(":", 1) for p in given)
+
+
+def test_profiles_differ_in_how_the_camera_learns_and_settings_in_their_transfer_only(tmp_path):
+    from sb3_bdpi.experiments import paper
+
+    def commands(profile):
+        runs = [paper.Run(s, 0, tmp_path, profile=paper.PROFILES[profile]) for s in paper.SETTINGS]
+        return {r.setting.name: paper.zoo_command(r, 10, 5, 1, quick=False) for r in runs}, runs
+
+    deploy, runs = commands("deploy")
+    source = str(runs[0].log_dir / "best_model.zip")
+    # every camera setting of the deployment profile uses its configuration at 64x48 frames
+    for name in ("camera", "camera_acting", "camera_learning", "camera_both"):
+        command = deploy[name]
+        assert command[command.index("--conf-file") + 1] == "bdpi_camera_deploy"
+        assert "--env-kwargs" not in command
+    transfer = {name: _params(deploy[name]) for name in deploy if name != "proximity"}
+    assert transfer["camera"] == {"acting_advice": "False", "learning_advice": "0.0", "advisor": "None"}
+    assert transfer["camera_acting"] == {"acting_advice": "True", "learning_advice": "0.0", "advisor": repr(source)}
+    assert transfer["camera_learning"]["acting_advice"] == "False"
+    assert transfer["camera_both"] == {"acting_advice": "True", "learning_advice": "0.5", "advisor": repr(source)}
+    assert _params(deploy["proximity"]) == {"critic_sampling": "'bootstrap'"}
+    assert [r.label for r in runs][2:] == [
+        "camera, acting time (tl 0)",
+        "camera, learning time (tl 0.5)",
+        "camera, both (tl 0.5)",
+    ]
+
+    # the paper's profile: each setting's own configuration (learning rate 1e-6), the paper's tl
+    paper16, runs = commands("paper-16x12")
+    assert paper16["camera_both"][paper16["camera_both"].index("--conf-file") + 1] == "bdpi_camera_both"
+    assert _params(paper16["camera_both"])["learning_advice"] == "0.01"
+    assert "camera_width:16" in paper16["camera"]
+    assert runs[3].label == "camera, learning time (tl 0.03)"
+
+
+def test_an_unknown_profile_is_refused_with_the_known_ones():
+    result = subprocess.run(
+        [sys.executable, "-m", "sb3_bdpi.experiments.paper", "--profile", "fast"], capture_output=True, text=True
+    )
+    assert result.returncode == 2
+    assert "invalid choice: 'fast'" in result.stderr and "deploy" in result.stderr

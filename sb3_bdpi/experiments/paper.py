@@ -6,18 +6,22 @@
 
 Settings (Plisnier et al. 2019, "Results"): (i) proximity, no transfer, whose best model
 becomes the source of the same seed's camera runs; (ii) camera, no transfer; (iii) camera,
-transfer at acting time (tl 0); (iv) camera, at learning time only (tl 0.03); (v) camera, both
-(tl 0.01). Every run is a zoo training run (``python -m sb3_bdpi.train``) with the shipped
-configurations; up to ``--jobs`` run in parallel, or, with ``--cluster ADDRESS``, on the workers
-of a Dask distributed cluster (``sb3_bdpi.experiments.grid``; OUT must then be on a filesystem
-the workers share). Each camera run waits only for its own seed's source. Finished runs are
-skipped, so an interrupted experiment resumes where it stopped. The zoo's evaluation
-(``eval/mean_reward``, ``evaluations.npz``) is the camera policy alone, i.e. its deployment return.
+transfer at acting time (tl 0); (iv) camera, at learning time only; (v) camera, both. Every run
+is a zoo training run (``python -m sb3_bdpi.train``) with the shipped configurations; up to
+``--jobs`` run in parallel, or, with ``--cluster ADDRESS``, on the workers of a Dask distributed
+cluster (``sb3_bdpi.experiments.grid``; OUT must then be on a filesystem the workers share).
+Each camera run waits only for its own seed's source. Finished runs are skipped, so an
+interrupted experiment resumes where it stopped. The zoo's evaluation (``eval/mean_reward``,
+``evaluations.npz``) is the camera policy alone, i.e. its deployment return.
 
-CPU profile (the default): the camera renders 16x12 frames whose pixels are the policy's
-features (an MLP per critic). ``--cnn`` trains on the env's 64x48 frames with ``CnnPolicy``'s
-default encoder (``RobotCameraCNN``, critics on bootstrap resamples of one minibatch; ~15 env
-steps/s alone on 2 cores, ``benchmarks/bench_camera.py``; NatureCNN would be 0.4).
+Profiles (``--profile``), i.e. how the camera runs learn:
+
+- ``deploy`` (the default): the deployment profile, ``hyperparams/bdpi_camera_deploy.yml``, for
+  every camera setting (64x48 frames, ``CnnPolicy``'s ``RobotCameraCNN``, learning rate 1e-4,
+  tl 0.5 where there is transfer at learning time); the settings differ in their transfer only.
+- ``paper-16x12``: the paper's values (learning rate 1e-6, tl 0.03 and 0.01) on 16x12 frames
+  whose pixels are the features of an MLP per critic: the project's first CPU profile.
+- ``paper-cnn`` (also ``--cnn``): the paper's values on 64x48 frames through ``CnnPolicy``.
 """
 
 from __future__ import annotations
@@ -33,14 +37,7 @@ from pathlib import Path
 from sb3_bdpi.experiments import grid
 
 PROXIMITY, CAMERA = "EpuckProximity-v0", "EpuckCamera-v0"
-# The experiment's budget (the paper states none): 30 proximity and 20 camera episodes per run,
-# so that the 15 runs take about 1.7 hours on 2 cores; --source-steps and --steps change it
-SOURCE_STEPS, CAMERA_STEPS, EVAL_FREQ = 15_000, 10_000, 2_500
-# CPU profile of the camera runs: a 16x12 camera, its pixels flattened into each network
-CPU_CAMERA_KWARGS = ["camera_width:16", "camera_height:12"]
-CPU_CAMERA_POLICY = (
-    "dict(net_arch=[100], features_extractor_class='stable_baselines3.common.torch_layers:FlattenExtractor')"
-)
+EVAL_FREQ = 2_500
 # Tiny settings of the quick profile: every code path, in minutes
 QUICK_PARAMS = [
     "n_critics:2",
@@ -53,20 +50,87 @@ QUICK_PARAMS = [
 
 
 @dataclass(frozen=True)
+class Profile:
+    """How the camera runs learn: their configuration file, camera, policy and ``tl``.
+
+    :param conf: one zoo configuration for every camera setting, or None for each setting's own
+        (``bdpi``, ``bdpi_camera_acting``, ...: the paper's values)
+    :param tl: ``learning_advice`` of the learning-time and of the both setting
+    """
+
+    name: str
+    camera_steps: int
+    source_steps: int
+    tl: tuple[float, float]
+    conf: str | None = None
+    camera_params: tuple[str, ...] = ()
+    camera_env_kwargs: tuple[str, ...] = ()
+    source_params: tuple[str, ...] = ()
+
+
+PROFILES = {
+    # The deployment profile (hyperparams/bdpi_camera_deploy.yml: 64x48 frames, RobotCameraCNN,
+    # learning rate 1e-4, tl 0.5) for every camera setting; sources on bootstrap minibatches
+    # (one seed at 10,000 steps: 211.9 on the fixed poses against 50.3, docs/results.md). The
+    # budget (the paper states none) is ours: 30 proximity and 20 camera episodes per run, so
+    # that the 15 runs fit an afternoon on 2 cores; a single deploy-profile run takes 15,000.
+    "deploy": Profile(
+        "deploy",
+        camera_steps=10_000,
+        source_steps=15_000,
+        tl=(0.5, 0.5),
+        conf="bdpi_camera_deploy",
+        source_params=("critic_sampling:'bootstrap'",),
+    ),
+    # The paper's values (learning rate 1e-6, tl 0.03 and 0.01) on 16x12 frames whose pixels are
+    # each critic's features (an MLP): the project's first CPU profile
+    "paper-16x12": Profile(
+        "paper-16x12",
+        camera_steps=10_000,
+        source_steps=15_000,
+        tl=(0.03, 0.01),
+        camera_params=(
+            'policy_kwargs:"dict(net_arch=[100], '
+            "features_extractor_class='stable_baselines3.common.torch_layers:FlattenExtractor')\"",
+        ),
+        camera_env_kwargs=("camera_width:16", "camera_height:12"),
+    ),
+    # The paper's values on the env's 64x48 frames through CnnPolicy's default encoder
+    "paper-cnn": Profile("paper-cnn", camera_steps=10_000, source_steps=15_000, tl=(0.03, 0.01)),
+}
+
+
+@dataclass(frozen=True)
 class Setting:
     name: str
-    label: str
     env: str
-    conf: str
-    advised: bool = False
+    conf: str  # the paper profiles' configuration file
+    acting: bool = False  # transfer at acting time
+    learning: int | None = None  # transfer at learning time: index of its tl in Profile.tl
+
+    @property
+    def advised(self) -> bool:
+        return self.acting or self.learning is not None
+
+    def tl(self, profile: Profile) -> float:
+        return 0.0 if self.learning is None else profile.tl[self.learning]
+
+    def label(self, profile: Profile) -> str:
+        if self.env == PROXIMITY:
+            return "proximity, no transfer"
+        if not self.advised:
+            return "camera, no transfer"
+        when = {(True, False): "acting time", (False, True): "learning time", (True, True): "both"}
+        when = when[self.acting, self.learning is not None]
+        return f"camera, {when} (tl {self.tl(profile):g})"
 
 
 SETTINGS = (
-    Setting("proximity", "proximity, no transfer", PROXIMITY, "bdpi"),
-    Setting("camera", "camera, no transfer", CAMERA, "bdpi"),
-    Setting("camera_acting", "camera, acting time (tl 0)", CAMERA, "bdpi_camera_acting", advised=True),
-    Setting("camera_learning", "camera, learning time (tl 0.03)", CAMERA, "bdpi_camera_learning", advised=True),
-    Setting("camera_both", "camera, both (tl 0.01)", CAMERA, "bdpi_camera_both", advised=True),
+    Setting("proximity", PROXIMITY, "bdpi"),
+    Setting("camera", CAMERA, "bdpi"),
+    Setting("camera_acting", CAMERA, "bdpi_camera_acting", acting=True),
+    Setting("camera_learning", CAMERA, "bdpi_camera_learning", learning=0),
+    Setting("camera_both", CAMERA, "bdpi_camera_both", acting=True, learning=1),
 )
 
 
@@ -76,6 +140,11 @@ class Run:
     seed: int
     root: Path
     needs: tuple[Run, ...] = ()  # runs that must finish first (an advised run's source)
+    profile: Profile = PROFILES["deploy"]
+
+    @property
+    def label(self) -> str:
+        return self.setting.label(self.profile)
 
     @property
     def folder(self) -> Path:
@@ -91,27 +160,36 @@ class Run:
         return (self.folder / "finished.json").is_file()
 
 
-def zoo_command(run: Run, steps: int, eval_freq: int, eval_episodes: int, quick: bool, cnn: bool) -> list[str]:
+def zoo_command(run: Run, steps: int, eval_freq: int, eval_episodes: int, quick: bool) -> list[str]:
     """The run's zoo command, after the Python interpreter (``-m sb3_bdpi.train ...``)."""
+    setting, profile = run.setting, run.profile
     params: list[str] = []
     env_kwargs = ["max_episode_steps:100"] if quick else []
-    if run.setting.env == CAMERA and not cnn:
-        params.append(f"policy_kwargs:{CPU_CAMERA_POLICY!r}")
-        env_kwargs += CPU_CAMERA_KWARGS
+    conf = setting.conf
+    if setting.env == PROXIMITY:
+        params += profile.source_params
+    else:
+        conf = profile.conf or conf
+        params += profile.camera_params
+        env_kwargs += profile.camera_env_kwargs
+        # Explicit, so that the settings differ in their transfer only, whatever the conf says
+        params += [f"acting_advice:{setting.acting}", f"learning_advice:{setting.tl(profile)}"]
+        if setting.advised:
+            source = Run(SETTINGS[0], run.seed, run.root).log_dir / "best_model.zip"
+            params.append(f"advisor:{str(source)!r}")
+        else:
+            params.append("advisor:None")
     if quick:
         params += QUICK_PARAMS
-    if run.setting.advised:
-        source = Run(SETTINGS[0], run.seed, run.root).log_dir / "best_model.zip"
-        params.append(f"advisor:{str(source)!r}")
     command = [
         "-m",
         "sb3_bdpi.train",
         "--algo",
         "bdpi",
         "--env",
-        run.setting.env,
+        setting.env,
         "--conf-file",
-        run.setting.conf,
+        conf,
         "-f",
         str(run.folder),
         "--seed",
@@ -144,10 +222,15 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("results/paper"), help="output folder")
     parser.add_argument("--seeds", type=int, default=3, help="runs per setting (the paper: 3)")
-    parser.add_argument("--steps", type=int, default=None, help=f"env steps per camera run ({CAMERA_STEPS:,})")
     parser.add_argument(
-        "--source-steps", type=int, default=None, help=f"env steps per proximity run ({SOURCE_STEPS:,})"
+        "--profile",
+        choices=sorted(PROFILES),
+        default="deploy",
+        help="how the camera runs learn (default: deploy; see the module's docstring)",
     )
+    parser.add_argument("--cnn", action="store_true", help="the same as --profile paper-cnn (earlier name)")
+    parser.add_argument("--steps", type=int, default=None, help="env steps per camera run (the profile's)")
+    parser.add_argument("--source-steps", type=int, default=None, help="env steps per proximity run (the profile's)")
     parser.add_argument("--eval-freq", type=int, default=EVAL_FREQ, help="deployment evaluation every N steps")
     parser.add_argument("--eval-episodes", type=int, default=3)
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="runs in parallel (here)")
@@ -159,12 +242,12 @@ def main(argv: list[str] | None = None) -> None:
         "OUT must be on a filesystem that the workers share at the same path",
     )
     parser.add_argument("--quick", action="store_true", help="tiny budgets and settings, one seed: for CI")
-    parser.add_argument("--cnn", action="store_true", help="64x48 camera through CnnPolicy's convolutional encoder")
     parser.add_argument("--results-md", type=Path, default=None, help="where to write the report (default OUT)")
     args = parser.parse_args(argv)
     if args.quick:
         args.seeds, args.eval_freq, args.eval_episodes = 1, 150, 1
-    camera_steps, source_steps = (300, 300) if args.quick else (CAMERA_STEPS, SOURCE_STEPS)
+    profile = PROFILES["paper-cnn" if args.cnn else args.profile]
+    camera_steps, source_steps = (300, 300) if args.quick else (profile.camera_steps, profile.source_steps)
     args.steps = camera_steps if args.steps is None else args.steps
     args.source_steps = source_steps if args.source_steps is None else args.source_steps
     if args.seeds < 1 or args.jobs < 1 or args.steps < 1 or args.source_steps < 1:
@@ -175,15 +258,16 @@ def main(argv: list[str] | None = None) -> None:
     start = time.perf_counter()
     args.out = args.out.absolute()  # the same path on every worker of a cluster
     runs, jobs = [], {}
-    sources = {seed: Run(SETTINGS[0], seed, args.out) for seed in range(args.seeds)}
+    sources = {seed: Run(SETTINGS[0], seed, args.out, profile=profile) for seed in range(args.seeds)}
     for setting in SETTINGS:  # the sources first, then the camera runs
         steps = args.source_steps if setting.env == PROXIMITY else args.steps
         for seed in range(args.seeds):
             if setting is SETTINGS[0]:
                 run = sources[seed]
             else:
-                run = Run(setting, seed, args.out, needs=(sources[seed],) if setting.advised else ())
-            command = zoo_command(run, steps, args.eval_freq, args.eval_episodes, args.quick, args.cnn)
+                needs = (sources[seed],) if setting.advised else ()
+                run = Run(setting, seed, args.out, needs=needs, profile=profile)
+            command = zoo_command(run, steps, args.eval_freq, args.eval_episodes, args.quick)
             jobs[id(run)] = job(run, command, jobs)
             runs.append(run)
     try:

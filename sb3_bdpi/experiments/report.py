@@ -45,7 +45,7 @@ def summarise(runs: list[Any]) -> dict[str, dict[str, Any]]:
     summary: dict[str, dict[str, Any]] = {}
     for run in runs:
         train, deploy = training_returns(run), deployment_returns(run)
-        s = summary.setdefault(run.setting.name, {"label": run.setting.label, "final": [], "auc": [], "deploy": []})
+        s = summary.setdefault(run.setting.name, {"label": run.label, "final": [], "auc": [], "deploy": []})
         if len(train):
             tail = train[-max(1, len(train) // 10) :, 1]  # last 10% of the episodes
             s["final"].append(float(tail.mean()))
@@ -77,7 +77,7 @@ def plot(runs: list[Any], path: Path) -> None:
     for run in runs:
         by_setting.setdefault(run.setting.name, []).append(run)
     for index, group in enumerate(by_setting.values()):
-        label, color = group[0].setting.label, f"C{index}"  # one colour per setting in both panels
+        label, color = group[0].label, f"C{index}"  # one colour per setting in both panels
         curves = [training_returns(r)[:, 1] for r in group]
         n = min((len(c) for c in curves), default=0)
         if n:

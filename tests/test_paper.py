@@ -25,6 +25,8 @@ def test_quick_profile_runs_all_five_settings_and_resumes(tmp_path):
     for label in ("proximity, no transfer", "camera, acting time (tl 0)", "camera, both (tl 0.5)"):
         assert label in report
     assert "The paper's ranking" in report and "Wall time" in report
+    assert report.index("## Deployment") < report.index("## Training")  # the result leads
+    assert "Deployed alone, the camera policy learned without transfer scores" in report
 
     # the camera learners were advised by the same seed's proximity source
     config = (out / "runs" / "camera_acting" / "seed0" / "bdpi" / "EpuckCamera-v0_1" / "EpuckCamera-v0").glob("*.yml")
@@ -127,3 +129,25 @@ def test_an_unknown_profile_is_refused_with_the_known_ones():
     )
     assert result.returncode == 2
     assert "invalid choice: 'fast'" in result.stderr and "deploy" in result.stderr
+
+
+@pytest.mark.parametrize(
+    "alone, advised, verdict",
+    [
+        ([44.0, 45.0, 43.0], [210.0, 220.0, 215.0], "transfer gives a better camera-only robot"),
+        ([44.0, 150.0, 43.0], [60.0, 220.0, 50.0], "may give a better camera-only robot, but the 95% intervals"),
+        ([200.0, 210.0, 205.0], [44.0, 45.0, 43.0], "transfer does not give a better camera-only robot"),
+        ([44.0], [210.0], "one seed cannot tell"),
+    ],
+)
+def test_the_deployment_sentence_says_what_the_intervals_say(alone, advised, verdict):
+    from sb3_bdpi.experiments import report
+
+    summary = {
+        "camera": {"label": "camera, no transfer", "deploy": alone},
+        "camera_both": {"label": "camera, both (tl 0.5)", "deploy": advised},
+        "camera_acting": {"label": "camera, acting time (tl 0)", "deploy": [0.0] * len(advised)},
+    }
+    sentence = report.deployment_statement(summary)
+    assert verdict in sentence
+    assert f"best transferred one (camera, both (tl 0.5)) {sum(advised) / len(advised):.1f}" in sentence

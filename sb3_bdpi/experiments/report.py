@@ -45,13 +45,14 @@ def summarise(runs: list[Any]) -> dict[str, dict[str, Any]]:
     summary: dict[str, dict[str, Any]] = {}
     for run in runs:
         train, deploy = training_returns(run), deployment_returns(run)
-        s = summary.setdefault(run.setting.name, {"label": run.label, "final": [], "auc": [], "deploy": []})
+        s = summary.setdefault(run.setting.name, {"label": run.label, "final": [], "auc": [], "deploy": [], "best": []})
         if len(train):
             tail = train[-max(1, len(train) // 10) :, 1]  # last 10% of the episodes
             s["final"].append(float(tail.mean()))
             s["auc"].append(float(train[:, 1].mean()))  # area under the curve per episode
         if len(deploy):
             s["deploy"].append(float(deploy[-1, 1]))
+            s["best"].append(float(deploy[:, 1].max()))
     return summary
 
 
@@ -72,7 +73,7 @@ def plot(runs: list[Any], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax_train, ax_deploy) = plt.subplots(1, 2, figsize=(12, 4.5))
+    fig, (ax_deploy, ax_train) = plt.subplots(1, 2, figsize=(12, 4.5))  # deployment first: the result
     by_setting: dict[str, list[Any]] = {}
     for run in runs:
         by_setting.setdefault(run.setting.name, []).append(run)
@@ -101,6 +102,28 @@ def plot(runs: list[Any], path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def deployment_statement(summary: dict[str, dict[str, Any]]) -> str:
+    """One plain sentence: does transfer give a better camera-only robot in this run?"""
+    alone = summary.get("camera", {}).get("deploy", [])
+    advised = {k: summary[k]["deploy"] for k in PAPER_RANKING[:-1] if summary.get(k, {}).get("deploy")}
+    if not alone or not advised:
+        return "Whether transfer gives a better camera-only robot cannot be said: a camera setting has no evaluation."
+    best = max(advised, key=lambda k: np.mean(advised[k]))
+    (best_mean, best_half), (alone_mean, alone_half) = mean_ci(advised[best]), mean_ci(alone)
+    if np.isnan(best_half) or np.isnan(alone_half):
+        verdict = "one seed cannot tell whether that is more than chance"
+    elif best_mean - best_half > alone_mean + alone_half:
+        verdict = "transfer gives a better camera-only robot (the 95% intervals do not overlap)"
+    elif best_mean > alone_mean:
+        verdict = "transfer may give a better camera-only robot, but the 95% intervals overlap"
+    else:
+        verdict = "transfer does not give a better camera-only robot in this run"
+    return (
+        f"Deployed alone, the camera policy learned without transfer scores {alone_mean:.1f} and the best "
+        f"transferred one ({summary[best]['label']}) {best_mean:.1f}: {verdict}."
+    )
 
 
 def ranking_statement(summary: dict[str, dict[str, Any]]) -> str:
@@ -144,18 +167,32 @@ def write(runs: list[Any], out: Path, results_md: Path, command: str, machine: s
         f"Machine: {machine}. Wall time: {wall:.0f} s for this invocation, {run_walls:.0f} s summed over the "
         f"{len(runs)} runs ({seeds} seed(s) per setting).",
         "",
-        "| setting | final training return | area under the curve (mean return per episode) "
-        "| deployment return (policy alone, last evaluation) |",
-        "|---|---:|---:|---:|",
+        "## Deployment: the policy alone",
+        "",
+        deployment_statement(summary),
+        "",
+        "| setting | deployment return (policy alone, last evaluation) | best evaluation |",
+        "|---|---:|---:|",
     ]
     for s in summary.values():
-        lines.append(f"| {s['label']} | {cell(s['final'])} | {cell(s['auc'])} | {cell(s['deploy'])} |")
+        lines.append(f"| {s['label']} | {cell(s['deploy'])} | {cell(s['best'])} |")
     lines += [
         "",
-        "Mean ± half-width of the 95% t-interval over seeds (n/a with one seed). Final training return: "
-        "mean over the last 10% of each run's training episodes, as the advised (acting-time) behaviour "
-        "is what the robot did while learning. Deployment return: the zoo's evaluation of the learned "
-        "policy alone (`model.predict`, no advisor).",
+        "Mean ± half-width of the 95% t-interval over seeds (n/a with one seed). Deployment return: the "
+        "zoo's evaluation of the learned policy alone (`model.predict`, deterministic, no advisor) from "
+        "random start poses; best evaluation: the best of a run's evaluations (its `best_model.zip`).",
+        "",
+        "## Training: what the robot did while it learned",
+        "",
+        "| setting | final training return | area under the curve (mean return per episode) |",
+        "|---|---:|---:|",
+    ]
+    for s in summary.values():
+        lines.append(f"| {s['label']} | {cell(s['final'])} | {cell(s['auc'])} |")
+    lines += [
+        "",
+        "Final training return: mean over the last 10% of each run's training episodes, as the advised "
+        "(acting-time) behaviour is what the robot did while learning.",
         "",
         ranking_statement(summary),
         "",

@@ -1,5 +1,6 @@
 """The PyTorch reference fits (sb3_bdpi.bdpi.fits) and the actor they fit."""
 
+import copy
 import math
 
 import pytest
@@ -113,3 +114,56 @@ def test_bootstrap_minibatches_are_resamples_of_one_batch():
     assert rows is None and batch.observations.shape[0] == model.n_critics * model.batch_size
     with pytest.raises(ValueError, match="critic_sampling must be one of"):
         BDPI("MlpPolicy", "CartPole-v1", critic_sampling="shared")
+
+
+@pytest.mark.parametrize("critic_sampling", ["bootstrap", "independent"])
+def test_a_training_step_encodes_each_batch_once_per_use(critic_sampling):
+    """The fits' first epochs use the forwards their targets were made from, and the logs the
+    actor's: a step at 1 + 1 epochs runs the critics' encoder on s twice (the target and fit,
+    then the actor's target) and on s' once, and the actor's encoder once (its fit and the logs)."""
+    from stable_baselines3.common.envs import FakeImageEnv
+
+    env = FakeImageEnv(screen_height=36, screen_width=36, discrete=True)
+    kwargs = {**TINY, "critic_epochs": 1, "actor_epochs": 1, "critic_sampling": critic_sampling}
+    model = BDPI("CnnPolicy", env, seed=0, **{**kwargs, "policy_kwargs": dict(net_arch=[8])})
+    model.learn(TINY["learning_starts"] + 1)
+    calls = {"critic": 0, "actor": 0}
+    for part in calls:
+        extractor = getattr(model.policy, part).features_extractor
+        extractor.register_forward_hook(lambda *_, part=part: calls.__setitem__(part, calls[part] + 1))
+    model.train(gradient_steps=1, batch_size=TINY["batch_size"])
+    assert calls == {"critic": 3, "actor": 1}
+
+
+@pytest.mark.parametrize("actor_update", ["joint", "sequential"])
+def test_reusing_the_first_forward_gives_the_same_update(actor_update):
+    """fit_critics(q_a=...) and fit_actor(pi=...) reuse the caller's forward: the networks end
+    where recomputing it would have left them."""
+    from stable_baselines3.common.envs import FakeImageEnv
+
+    from sb3_bdpi.bdpi.fits import PyTorchFits
+
+    env = FakeImageEnv(screen_height=36, screen_width=36, discrete=True)
+    kwargs = {**TINY, "actor_update": actor_update, "policy_kwargs": dict(net_arch=[8])}
+    model = BDPI("CnnPolicy", env, seed=0, **kwargs)
+    model.learn(TINY["learning_starts"] + 1)
+    policy, n_critics, n_actions = model.policy, model.n_critics, int(model.action_space.n)
+    obs = policy.preprocess(model.replay_buffer.sample(n_critics * 8).observations)  # the critics' batches in turn
+    th.manual_seed(1)
+    target, q_target = th.rand(n_critics, 8, n_actions), th.rand(n_critics, 8, n_actions)
+    advice = th.full((n_critics, 8, n_actions), 1 / n_actions)
+    optimizers = (policy.critic_optimizer, policy.actor_optimizer)
+    state = copy.deepcopy((policy.state_dict(), [o.state_dict() for o in optimizers]))
+    ends = []
+    for reuse in (False, True):
+        policy.load_state_dict(state[0])
+        for optimizer, optimizer_state in zip(optimizers, copy.deepcopy(state[1])):
+            optimizer.load_state_dict(optimizer_state)
+        fits = PyTorchFits(policy)
+        q_a = policy.critic(policy.critic_features(obs, True)) if reuse else None
+        fits.fit_critics(obs, target, 2, q_a=q_a)
+        pi = policy.action_probabilities(obs, True) if reuse else None
+        groups = n_critics if actor_update == "sequential" else 1
+        fits.fit_actor(obs, q_target, advice, 0.05, 0.0, 2, groups, pi=pi)
+        ends.append({k: v.clone() for k, v in policy.state_dict().items()})
+    assert all(th.equal(ends[0][k], ends[1][k]) for k in ends[0])

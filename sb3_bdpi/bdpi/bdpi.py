@@ -390,33 +390,35 @@ class BDPI(OffPolicyAlgorithm):
             # Critics (Eq. 1-2), N_t times: swap Q^A and Q^B, make Q^A's target, fit Q^A to it
             for _ in range(self.n_critic_iterations):
                 critic.swap()
-                with th.no_grad():
+                with th.set_grad_enabled(fits.critic_takes_forward):  # the fit's first forward too
                     q_a = critic(policy.critic_features(s, True, rows))  # Q^A(s, .)
+                with th.no_grad():
                     q_next = critic.forward_a_b(policy.critic_features(s_next, True, rows))  # Q^A(s', .), Q^B(s', .)
                     # done is 0 on time-limit truncation: those bootstrap
-                    target = critic_target(q_a, q_next, a, r, done, self.gamma, self.critic_alpha)
-                critic_loss = fits.fit_critics(s, target, self.critic_epochs, rows)
+                    target = critic_target(q_a.detach(), q_next, a, r, done, self.gamma, self.critic_alpha)
+                critic_loss = fits.fit_critics(s, target, self.critic_epochs, rows, q_a)
 
             # Actor (Eq. 4-5): CPI towards every critic's greedy action on its own minibatch
             with th.no_grad():
                 q_a = critic(policy.critic_features(s, True, rows))
                 advice = _per_critic(batch.advice, rows, self.n_critics)  # pi_src of the replayed states (Eq. 5)
-                agreement = self._advice_agreement(s, batch.advice)
             groups = self.n_critics if self.actor_update == "sequential" else 1
+            with th.set_grad_enabled(fits.actor_takes_forward and groups == 1):  # the joint fit's first forward too
+                pi = policy.action_probabilities(s, preprocessed=True)  # before the update: also the logs'
             actor_loss = fits.fit_actor(
-                s, q_a, advice, self.actor_lambda, self.learning_advice, self.actor_epochs, groups, rows
+                s, q_a, advice, self.actor_lambda, self.learning_advice, self.actor_epochs, groups, rows, pi
             )
 
         self._n_updates += gradient_steps
-        with th.no_grad():
-            probs = policy.action_probabilities(s, preprocessed=True)
+        probs = pi.detach()  # the actor before its last update
         self.logger.record("train/n_updates", self._n_updates)
         self.logger.record("train/critic_loss", critic_loss / self.n_critics)
         self.logger.record("train/actor_loss", actor_loss)
         self.logger.record("train/entropy", -(probs * th.log(probs.clamp_min(1e-12))).sum(dim=-1).mean().item())
         self.logger.record("train/q_mean", q_a.mean().item())
         self.logger.record("train/actor_learning_rate", self.actor_lr_schedule(self._current_progress_remaining))
-        if agreement is not None:
+        if self.transfer.active:  # how often the actor's most likely action is the advisor's
+            agreement = (probs.argmax(dim=-1) == batch.advice.argmax(dim=-1)).float().mean().item()
             self.logger.record("train/advice_agreement", agreement)
 
     def _sample_minibatches(self, batch_size: int) -> tuple[Any, th.Tensor | None]:
@@ -432,14 +434,6 @@ class BDPI(OffPolicyAlgorithm):
         if self.fits is None or self.fits.policy is not self.policy:
             self.fits = make_fits(self.backend, self.policy)
         return self.fits
-
-    def _advice_agreement(self, obs: Any, advice: th.Tensor) -> float | None:
-        """How often the actor's most likely action is the advisor's on the sampled states
-        (advice: one row per state), before this update (with an advisor)."""
-        if not self.transfer.active:
-            return None
-        greedy = self.policy.action_probabilities(obs, preprocessed=True).argmax(dim=-1)
-        return (greedy == advice.argmax(dim=-1)).float().mean().item()
 
     def learn(
         self: SelfBDPI,

@@ -42,19 +42,32 @@ class PyTorchFits:
     """The reference fits: autograd and ``optimizer.step()``."""
 
     name = "pytorch"
+    # Whether a fit's first epoch uses the forward its target was made from (the caller then makes
+    # it with gradients): one forward less per fit, the same update
+    critic_takes_forward = actor_takes_forward = True
 
     def __init__(self, policy: BDPIPolicy) -> None:
         self.policy = policy
 
-    def fit_critics(self, obs: Any, target: th.Tensor, epochs: int, rows: th.Tensor | None = None) -> float:
+    def fit_critics(
+        self,
+        obs: Any,
+        target: th.Tensor,
+        epochs: int,
+        rows: th.Tensor | None = None,
+        q_a: th.Tensor | None = None,
+    ) -> float:
         """Fit every Q^A_i to its target (N_c, B, |A|) for ``epochs`` steps; the last epoch's loss.
 
         :param rows: each critic's minibatch as indices into ``obs`` (N_c, B), or ``None`` if
             ``obs`` holds the N_c minibatches in turn (see ``BDPIPolicy.critic_features``)
+        :param q_a: Q^A(s, .) as the target was made from it, with its graph, for the first epoch
         """
         policy, optimizer = self.policy, self.policy.critic_optimizer
-        for _ in range(epochs):
-            loss = critic_loss(policy.critic(policy.critic_features(obs, True, rows)), target)
+        for epoch in range(epochs):
+            if epoch > 0 or q_a is None or not q_a.requires_grad:
+                q_a = policy.critic(policy.critic_features(obs, True, rows))
+            loss = critic_loss(q_a, target)
             optimizer.zero_grad(set_to_none=True)  # Q^B gets no gradient, so Adam leaves it alone
             loss.backward()
             optimizer.step()
@@ -70,6 +83,7 @@ class PyTorchFits:
         epochs: int,
         n_groups: int,
         rows: th.Tensor | None = None,
+        pi: th.Tensor | None = None,
     ) -> float:
         """The actor's CPI update towards every critic (Eq. 4-5), ``n_groups`` groups of critics
         one after the other (N_c groups: the sequential update, 1: the joint one); the mean of
@@ -78,6 +92,8 @@ class PyTorchFits:
         :param q_a: Q^A_i(s, .) of every critic on its own batch, (N_c, B, |A|)
         :param advice: pi_src of the same states, (N_c, B, |A|)
         :param rows: each critic's minibatch as indices into ``obs`` (N_c, B), or ``None``
+        :param pi: pi(.|obs) before the update, with its graph, for the first epoch of the joint
+            update (one group)
         """
         policy, optimizer = self.policy, self.policy.actor_optimizer
         n_actions = q_a.shape[-1]
@@ -91,14 +107,20 @@ class PyTorchFits:
                 )
             return policy.action_probabilities(obs, True)[rows.view(n_groups, -1)[group]]  # each distinct state once
 
+        reuse = n_groups == 1 and pi is not None and pi.requires_grad
         losses = []
         for group in range(n_groups):
-            pi = probabilities(group)  # the actor as the previous groups' fits left it
-            target = actor_target(pi.detach(), q_groups[group], actor_lambda, advice_groups[group], learning_advice)
+            if reuse:  # the caller's forward, of the joint update's only group
+                pi_group = pi if rows is None else pi[rows.view(-1)]
+            else:
+                pi_group = probabilities(group)  # the actor as the previous groups' fits left it
+            target = actor_target(
+                pi_group.detach(), q_groups[group], actor_lambda, advice_groups[group], learning_advice
+            )
             for epoch in range(epochs):
                 if epoch > 0:  # the first epoch's forward is the one the target was made from
-                    pi = probabilities(group)
-                loss = actor_loss(pi, target)
+                    pi_group = probabilities(group)
+                loss = actor_loss(pi_group, target)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 optimizer.step()
@@ -135,17 +157,28 @@ class NativeFits(PyTorchFits):
                 stacklevel=4,
             )
         policy.use_native_forward(True)
+        # The kernels make their own forwards; a part they do not cover is fitted by the reference
+        self.critic_takes_forward, self.actor_takes_forward = self.critic_gap is not None, self.actor_gap is not None
 
-    def fit_critics(self, obs: Any, target: th.Tensor, epochs: int, rows: th.Tensor | None = None) -> float:
+    def fit_critics(
+        self,
+        obs: Any,
+        target: th.Tensor,
+        epochs: int,
+        rows: th.Tensor | None = None,
+        q_a: th.Tensor | None = None,
+    ) -> float:
         if self.critic_gap is None:
             policy = self.policy
             with th.no_grad():
                 features = policy.critic_features(obs, True, rows)
-            q_a = policy.critic.q_a
-            loss = native.fit_ensemble(q_a.params, q_a.activation, features, target, policy.critic_optimizer, epochs)
+            q_net = policy.critic.q_a
+            loss = native.fit_ensemble(
+                q_net.params, q_net.activation, features, target, policy.critic_optimizer, epochs
+            )
             if loss is not None:  # None before Adam's first step, which creates its state
                 return loss
-        return super().fit_critics(obs, target, epochs, rows)
+        return super().fit_critics(obs, target, epochs, rows, q_a)
 
     def fit_actor(
         self,
@@ -157,6 +190,7 @@ class NativeFits(PyTorchFits):
         epochs: int,
         n_groups: int,
         rows: th.Tensor | None = None,
+        pi: th.Tensor | None = None,
     ) -> float:
         if self.actor_gap is None:
             actor, n_actions = self.policy.actor, q_a.shape[-1]
@@ -175,7 +209,7 @@ class NativeFits(PyTorchFits):
             )
             if result is not None:
                 return result[0]
-        return super().fit_actor(obs, q_a, advice, actor_lambda, learning_advice, epochs, n_groups, rows)
+        return super().fit_actor(obs, q_a, advice, actor_lambda, learning_advice, epochs, n_groups, rows, pi)
 
 
 def make_fits(backend: str, policy: BDPIPolicy) -> PyTorchFits:

@@ -120,8 +120,8 @@ class Setting:
             return "proximity, no transfer"
         if not self.advised:
             return "camera, no transfer"
-        when = {(True, False): "acting time", (False, True): "learning time", (True, True): "both"}
-        when = when[self.acting, self.learning is not None]
+        kinds = {(True, False): "acting time", (False, True): "learning time", (True, True): "both"}
+        when = kinds[self.acting, self.learning is not None]
         return f"camera, {when} (tl {self.tl(profile):g})"
 
 

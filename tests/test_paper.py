@@ -37,6 +37,7 @@ def test_quick_profile_runs_all_five_settings_and_resumes(tmp_path):
         [*command, "--results-md", str(report_md)], check=True, cwd=tmp_path, capture_output=True, text=True
     )
     assert again.stdout.count("(finished)") == 5  # resumable: nothing is run twice
+    assert "no run left for this invocation" in report_md.read_text()
     assert "![training and deployment returns](results.png)" in report_md.read_text()
     assert (report_md.parent / "results.png").stat().st_size > 10_000  # the figure travels with the report
 

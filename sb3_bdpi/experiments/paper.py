@@ -270,6 +270,7 @@ def main(argv: list[str] | None = None) -> None:
             command = zoo_command(run, steps, args.eval_freq, args.eval_episodes, args.quick)
             jobs[id(run)] = job(run, command, jobs)
             runs.append(run)
+    anything_to_run = not all(run.finished for run in runs)
     try:
         failed = grid.run(list(jobs.values()), parallel=args.jobs, cluster=args.cluster, shared=args.out)
     except KeyboardInterrupt:
@@ -277,7 +278,7 @@ def main(argv: list[str] | None = None) -> None:
     if failed:
         names = ", ".join(j.name for j in failed)
         sys.exit(f"{len(failed)} of {len(runs)} runs did not finish ({names}); run the same command again to resume")
-    wall = time.perf_counter() - start
+    wall = time.perf_counter() - start if anything_to_run else None
     machine = f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
     command = "python -m sb3_bdpi.experiments.paper " + " ".join(argv if argv is not None else sys.argv[1:])
     report.write(runs, args.out, args.results_md or args.out / "results.md", command, machine, wall)

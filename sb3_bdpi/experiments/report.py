@@ -140,7 +140,8 @@ def ranking_statement(summary: dict[str, dict[str, Any]]) -> str:
     )
 
 
-def write(runs: list[Any], out: Path, results_md: Path, command: str, machine: str, wall: float) -> None:
+def write(runs: list[Any], out: Path, results_md: Path, command: str, machine: str, wall: float | None) -> None:
+    """Curves, figure and report; ``wall``: this invocation's seconds, None if it ran no run."""
     out.mkdir(parents=True, exist_ok=True)
     write_csv(runs, out / "curves.csv")
     figure = out / "paper.png"
@@ -164,8 +165,9 @@ def write(runs: list[Any], out: Path, results_md: Path, command: str, machine: s
         f"![training and deployment returns]({shown.name})",
         "",
         f"Command: `{command}`  ",
-        f"Machine: {machine}. Wall time: {wall:.0f} s for this invocation, {run_walls:.0f} s summed over the "
-        f"{len(runs)} runs ({seeds} seed(s) per setting).",
+        f"Machine: {machine}. Wall time: "
+        + (f"{wall:.0f} s for this invocation" if wall is not None else "no run left for this invocation")
+        + f", {run_walls:.0f} s summed over the {len(runs)} runs ({seeds} seed(s) per setting).",
         "",
         "## Deployment: the policy alone",
         "",

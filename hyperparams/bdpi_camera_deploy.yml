@@ -15,7 +15,7 @@ EpuckCamera-v0:
   # poses, at 2,500 seed 1 scored -2: shorter budgets were not tried for the profile.
   n_timesteps: 15000
   # CnnPolicy's defaults: RobotCameraCNN on the env's 64x48 frames, critic_sampling 'auto' ->
-  # 'bootstrap' (one minibatch, a bootstrap resample per critic): ~15 env steps/s at these
+  # 'bootstrap' (one minibatch, a bootstrap resample per critic): ~15-23 env steps/s at these
   # settings, against 1.2 with independent minibatches and 0.4 with NatureCNN.
   # Resolution: the env's default 64x48 RGB (no env_kwargs); 16x12 loses what a supervised probe
   # reads from 64x48 frames (69% against 77% of the controller's actions, docs/results.md).

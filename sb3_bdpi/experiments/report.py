@@ -159,6 +159,12 @@ def write(runs: list[Any], out: Path, results_md: Path, command: str, machine: s
         mean, half = mean_ci(values)
         return "n/a" if np.isnan(mean) else (f"{mean:.1f}" if np.isnan(half) else f"{mean:.1f} ± {half:.1f}")
 
+    def table(*columns: str) -> list[str]:
+        """A row per setting; ``columns``: (heading, summary key) pairs, flattened."""
+        headings, keys = columns[::2], columns[1::2]
+        rows = [f"| {s['label']} | " + " | ".join(cell(s[k]) for k in keys) + " |" for s in summary.values()]
+        return ["| setting | " + " | ".join(headings) + " |", "|---|" + "---:|" * len(keys), *rows]
+
     lines = [
         "# Results: the paper's experiment",
         "",
@@ -173,12 +179,7 @@ def write(runs: list[Any], out: Path, results_md: Path, command: str, machine: s
         "",
         deployment_statement(summary),
         "",
-        "| setting | deployment return (policy alone, last evaluation) | best evaluation |",
-        "|---|---:|---:|",
-    ]
-    for s in summary.values():
-        lines.append(f"| {s['label']} | {cell(s['deploy'])} | {cell(s['best'])} |")
-    lines += [
+        *table("deployment return (policy alone, last evaluation)", "deploy", "best evaluation", "best"),
         "",
         "Mean ± half-width of the 95% t-interval over seeds (n/a with one seed). Deployment return: the "
         "zoo's evaluation of the learned policy alone (`model.predict`, deterministic, no advisor) from "
@@ -186,12 +187,7 @@ def write(runs: list[Any], out: Path, results_md: Path, command: str, machine: s
         "",
         "## Training: what the robot did while it learned",
         "",
-        "| setting | final training return | area under the curve (mean return per episode) |",
-        "|---|---:|---:|",
-    ]
-    for s in summary.values():
-        lines.append(f"| {s['label']} | {cell(s['final'])} | {cell(s['auc'])} |")
-    lines += [
+        *table("final training return", "final", "area under the curve (mean return per episode)", "auc"),
         "",
         "Final training return: mean over the last 10% of each run's training episodes, as the advised "
         "(acting-time) behaviour is what the robot did while learning.",

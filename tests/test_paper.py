@@ -30,7 +30,7 @@ def test_quick_profile_runs_all_five_settings_and_resumes(tmp_path):
 
     # the camera learners were advised by the same seed's proximity source
     config = (out / "runs" / "camera_acting" / "seed0" / "bdpi" / "EpuckCamera-v0_1" / "EpuckCamera-v0").glob("*.yml")
-    assert any("proximity" in p.read_text() and "best_model.zip" in p.read_text() for p in config)
+    assert any("proximity" in p.read_text() and "EpuckProximity-v0.zip" in p.read_text() for p in config)
 
     report_md = tmp_path / "docs" / "results.md"
     again = subprocess.run(
@@ -98,7 +98,7 @@ def test_profiles_differ_in_how_the_camera_learns_and_settings_in_their_transfer
         return {r.setting.name: paper.zoo_command(r, 10, 5, 1, quick=False) for r in runs}, runs
 
     deploy, runs = commands("deploy")
-    source = str(runs[0].log_dir / "best_model.zip")
+    source = str(runs[0].log_dir / "EpuckProximity-v0.zip")  # the source's final model
     # every camera setting of the deployment profile uses its configuration at 64x48 frames
     for name in ("camera", "camera_acting", "camera_learning", "camera_both"):
         command = deploy[name]
@@ -109,7 +109,7 @@ def test_profiles_differ_in_how_the_camera_learns_and_settings_in_their_transfer
     assert transfer["camera_acting"] == {"acting_advice": "True", "learning_advice": "0.0", "advisor": repr(source)}
     assert transfer["camera_learning"]["acting_advice"] == "False"
     assert transfer["camera_both"] == {"acting_advice": "True", "learning_advice": "0.5", "advisor": repr(source)}
-    assert _params(deploy["proximity"]) == {"critic_sampling": "'bootstrap'"}
+    assert _params(deploy["proximity"]) == {"critic_sampling": "'bootstrap'", "learning_rate": "'lin_1e-4'"}
     assert [r.label for r in runs][2:] == [
         "camera, acting time (tl 0)",
         "camera, learning time (tl 0.5)",
@@ -122,6 +122,7 @@ def test_profiles_differ_in_how_the_camera_learns_and_settings_in_their_transfer
     assert _params(paper16["camera_both"])["learning_advice"] == "0.01"
     assert "camera_width:16" in paper16["camera"]
     assert runs[3].label == "camera, learning time (tl 0.03)"
+    assert _params(paper16["camera_both"])["advisor"] == repr(str(runs[0].log_dir / "best_model.zip"))
 
 
 def test_an_unknown_profile_is_refused_with_the_known_ones():

@@ -4,8 +4,8 @@
     python -m sb3_bdpi.experiments.paper --quick --out results/quick       # minutes
     python -m sb3_bdpi.experiments.paper --seeds 10 --out /shared/paper --cluster tcp://scheduler:8786
 
-Settings (Plisnier et al. 2019, "Results"): (i) proximity, no transfer, whose best model
-becomes the source of the same seed's camera runs; (ii) camera, no transfer; (iii) camera,
+Settings (Plisnier et al. 2019, "Results"): (i) proximity, no transfer, whose model (the
+profile's ``source_model``) becomes the source of the same seed's camera runs; (ii) camera, no transfer; (iii) camera,
 transfer at acting time (tl 0); (iv) camera, at learning time only; (v) camera, both. Every run
 is a zoo training run (``python -m sb3_bdpi.train``) with the shipped configurations; up to
 ``--jobs`` run in parallel, or, with ``--cluster ADDRESS``, on the workers of a Dask distributed
@@ -56,6 +56,7 @@ class Profile:
     :param conf: one zoo configuration for every camera setting, or None for each setting's own
         (``bdpi``, ``bdpi_camera_acting``, ...: the paper's values)
     :param tl: ``learning_advice`` of the learning-time and of the both setting
+    :param source_model: the file of a proximity run that advises the camera runs of its seed
     """
 
     name: str
@@ -66,13 +67,17 @@ class Profile:
     camera_params: tuple[str, ...] = ()
     camera_env_kwargs: tuple[str, ...] = ()
     source_params: tuple[str, ...] = ()
+    source_model: str = "best_model.zip"
 
 
 PROFILES = {
     # The deployment profile (hyperparams/bdpi_camera_deploy.yml: 64x48 frames, RobotCameraCNN,
-    # learning rate 1e-4, tl 0.5) for every camera setting; sources on bootstrap minibatches
-    # (one seed at 10,000 steps: 211.9 on the fixed poses against 50.3, docs/results.md). The
-    # budget (the paper states none) is ours: 30 proximity and 20 camera episodes per run, so
+    # learning rate 1e-4, tl 0.5) for every camera setting. Its sources (docs/results.md, "The
+    # source", 3 seeds x 15,000 steps on the fixed poses): bootstrap minibatches (one seed at
+    # 10,000 steps: 211.9 against 50.3) and a learning rate decaying linearly from 1e-4 (final
+    # models 217.7 +- 88.1 against 115.7 at a constant 1e-4). They advise with their final model,
+    # which deployed better than the best of their 3-episode evaluations (217.7 against 175.9).
+    # The budget (the paper states none) is ours: 30 proximity and 20 camera episodes per run, so
     # that the 15 runs fit an afternoon on 2 cores; a single deploy-profile run takes 15,000.
     "deploy": Profile(
         "deploy",
@@ -80,7 +85,8 @@ PROFILES = {
         source_steps=15_000,
         tl=(0.5, 0.5),
         conf="bdpi_camera_deploy",
-        source_params=("critic_sampling:'bootstrap'",),
+        source_params=("critic_sampling:'bootstrap'", "learning_rate:'lin_1e-4'"),
+        source_model=f"{PROXIMITY}.zip",  # the zoo's final model
     ),
     # The paper's values (learning rate 1e-6, tl 0.03 and 0.01) on 16x12 frames whose pixels are
     # each critic's features (an MLP): the project's first CPU profile
@@ -175,7 +181,7 @@ def zoo_command(run: Run, steps: int, eval_freq: int, eval_episodes: int, quick:
         # Explicit, so that the settings differ in their transfer only, whatever the conf says
         params += [f"acting_advice:{setting.acting}", f"learning_advice:{setting.tl(profile)}"]
         if setting.advised:
-            source = Run(SETTINGS[0], run.seed, run.root).log_dir / "best_model.zip"
+            source = Run(SETTINGS[0], run.seed, run.root).log_dir / profile.source_model
             params.append(f"advisor:{str(source)!r}")
         else:
             params.append("advisor:None")

@@ -61,6 +61,11 @@ def probe_states(env_id: str, frozen_kwargs: tuple, steps: int, seed: int) -> tu
     return controller_states(env_id, steps, seed, RANDOM_SHARE, **dict(frozen_kwargs))
 
 
+def return_columns(returns: np.ndarray) -> dict[str, float | str]:
+    """Mean and worst return, and each pose's (in the CSV: which poses a policy fails from)."""
+    return {"return": returns.mean(), "min": returns.min(), "per pose": " ".join(f"{r:.0f}" for r in returns)}
+
+
 def action_columns(actions: np.ndarray, controller_actions: np.ndarray) -> dict[str, float]:
     shares = np.bincount(actions, minlength=len(ACTION_NAMES)) / len(actions)
     columns = {name: float(s) for name, s in zip(ACTION_NAMES, shares)}
@@ -130,14 +135,14 @@ def main() -> None:
             baselines_done.add(key)
             for name, policy in baselines(controller, args.seed):
                 returns = evaluate_fixed_poses(env_id, policy, args.poses, **kwargs).returns
-                rows.append({"model": name, "env": where, "return": returns.mean(), "min": returns.min()})
+                rows.append({"model": name, "env": where} | return_columns(returns))
 
         def deployed(o: np.ndarray, i: dict, model: BDPI = model) -> int:
             return int(model.predict(o, deterministic=True)[0])
 
         returns = evaluate_fixed_poses(env_id, deployed, args.poses, **kwargs).returns
         actions, _ = model.predict(obs, deterministic=True)
-        row = {"model": label, "env": where, "return": returns.mean(), "min": returns.min()}
+        row = {"model": label, "env": where} | return_columns(returns)
         row |= action_columns(np.asarray(actions), controller_actions)
         rows.append(row | {"critics agree": critics_agreement(model, obs)})
         print(f"done: {label}", flush=True)
@@ -146,11 +151,11 @@ def main() -> None:
     print("| " + " | ".join(columns) + " |")
     print("|---|---|" + "---:|" * (len(columns) - 2))
     for row in rows:
-        cells = [row.get(c, "–") for c in columns]
+        cells = [row.get(c, "–") for c in columns]  # the per-pose returns go to the CSV only
         print("| " + " | ".join(f"{c:.2f}" if isinstance(c, float) else str(c) for c in cells) + " |")
     if args.csv:
         with args.csv.open("w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=columns)
+            writer = csv.DictWriter(f, fieldnames=[*columns, "per pose"])
             writer.writeheader()
             writer.writerows(rows)
 

@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import gymnasium as gym
+import numpy as np
 import pytest
 
 import epuck_gym  # noqa: F401  (registers the environments)
@@ -27,7 +28,7 @@ def test_deployed_actions_measures_a_model_beside_its_baselines(tmp_path):
         "deployed_actions.py",
         f"untrained={tmp_path / 'camera.zip'}",
         "--poses",
-        "1",
+        "2",
         "--steps",
         "50",
         "--csv",
@@ -42,6 +43,8 @@ def test_deployed_actions_measures_a_model_beside_its_baselines(tmp_path):
     assert float(model["turns or brakes"]) == pytest.approx(1.0 - float(model["accelerate both"]))
     assert 0.25 <= float(model["critics agree"]) <= 1.0  # 4 critics: at least one in four agree
     assert float(rows["always accelerate both"]["return"]) >= float(rows["always accelerate both"]["min"])
+    per_pose = [float(r) for r in model["per pose"].split()]  # one return per pose, in the CSV
+    assert len(per_pose) == 2 and np.mean(per_pose) == pytest.approx(float(model["return"]), abs=0.5)
 
 
 def test_deployed_actions_names_what_it_expected(tmp_path):

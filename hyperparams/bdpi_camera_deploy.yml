@@ -7,8 +7,11 @@
 #   python -m sb3_bdpi.train --algo bdpi --env EpuckCamera-v0 --conf-file bdpi_camera_deploy
 #   python benchmarks/deployed_actions.py logs/bdpi/EpuckCamera-v0_1/EpuckCamera-v0.zip
 # Default advisor: the env package's scripted Braitenberg controller (276 deployed greedy on the
-# 10 fixed poses), like the other camera configurations; a trained source instead:
-#   -params advisor:"'logs/bdpi/EpuckProximity-v0_1/best_model.zip'"
+# 10 fixed poses), like the other camera configurations; a trained source instead (its final
+# model: the experiment's sources deployed better final than best, docs/results.md):
+#   -params advisor:"'logs/bdpi/EpuckProximity-v0_1/EpuckProximity-v0.zip'"
+# With such BDPI sources (217.7 +- 88.1) and 10,000 steps the camera policy scores 132.2 +- 53.9
+# alone (python -m sb3_bdpi.experiments.paper, setting "both").
 EpuckCamera-v0:
   # Budget: 15,000 steps (30 episodes), ~23 min alone on 2 cores, ~45 min beside another run.
   # All measured runs used it. At 5,000 steps seeds 1 and 2 scored 156 and 178 on 5 of the

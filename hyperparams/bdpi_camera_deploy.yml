@@ -8,7 +8,7 @@
 #   python benchmarks/deployed_actions.py logs/bdpi/EpuckCamera-v0_1/EpuckCamera-v0.zip
 # Default advisor: the env package's scripted Braitenberg controller (276 deployed greedy on the
 # 10 fixed poses), like the other camera configurations; a trained source instead (its final
-# model: the experiment's sources deployed better final than best, docs/results.md):
+# model: the experiment's final models deployed better than its best models, docs/results.md):
 #   -params advisor:"'logs/bdpi/EpuckProximity-v0_1/EpuckProximity-v0.zip'"
 # With such BDPI sources (217.7 +- 88.1) and 10,000 steps the camera policy scores 132.2 +- 53.9
 # alone (python -m sb3_bdpi.experiments.paper, setting "both").

@@ -5,11 +5,11 @@
     python -m sb3_bdpi.experiments.paper --seeds 10 --out /shared/paper --cluster tcp://scheduler:8786
 
 Settings (Plisnier et al. 2019, "Results"): (i) proximity, no transfer, whose model (the
-profile's ``source_model``) becomes the source of the same seed's camera runs; (ii) camera, no transfer; (iii) camera,
-transfer at acting time (tl 0); (iv) camera, at learning time only; (v) camera, both. Every run
-is a zoo training run (``python -m sb3_bdpi.train``) with the shipped configurations; up to
-``--jobs`` run in parallel, or, with ``--cluster ADDRESS``, on the workers of a Dask distributed
-cluster (``sb3_bdpi.experiments.grid``; OUT must then be on a filesystem the workers share).
+profile's ``source_model``) becomes the source of the same seed's camera runs; (ii) camera, no
+transfer; (iii) camera, transfer at acting time (tl 0); (iv) camera, at learning time only;
+(v) camera, both. Every run is a zoo training run (``python -m sb3_bdpi.train``) with the
+shipped configurations; up to ``--jobs`` run in parallel, or, with ``--cluster ADDRESS``, on the
+workers of a Dask distributed cluster (``sb3_bdpi.experiments.grid``; OUT must then be on a filesystem the workers share).
 Each camera run waits only for its own seed's source. Finished runs are skipped, so an
 interrupted experiment resumes where it stopped. The zoo's evaluation (``eval/mean_reward``,
 ``evaluations.npz``) is the camera policy alone, i.e. its deployment return.

@@ -11,8 +11,8 @@ transfer; (iii) camera, transfer at acting time (tl 0); (iv) camera, at learning
 shipped configurations; up to ``--jobs`` run in parallel, or, with ``--cluster ADDRESS``, on the
 workers of a Dask distributed cluster (``sb3_bdpi.experiments.grid``; OUT must then be on a
 filesystem the workers share). Each camera run waits only for its own seed's source. Finished
-runs are skipped, so an interrupted experiment resumes where it stopped. The zoo's evaluation (``eval/mean_reward``,
-``evaluations.npz``) is the camera policy alone, i.e. its deployment return.
+runs are skipped, so an interrupted experiment resumes where it stopped. The zoo's evaluation
+(``eval/mean_reward``, ``evaluations.npz``) is the camera policy alone, i.e. its deployment return.
 
 Profiles (``--profile``), i.e. how the camera runs learn:
 

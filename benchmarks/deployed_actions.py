@@ -43,13 +43,14 @@ from sb3_bdpi import BDPI
 
 FORWARD = ACTION_NAMES.index("accelerate both")
 RANDOM_SHARE = 0.1
+N_RAYS = 8  # the e-puck's proximity sensors
 
 
 def env_kwargs(model: BDPI) -> tuple[str, dict]:
-    """The env id and frame size a model was trained on, from its observation space."""
+    """The env id and frame size (or wheel speeds) a model was trained on, from its observation space."""
     shape = model.observation_space.shape
-    if len(shape) != 3:
-        return "EpuckProximity-v0", {}
+    if len(shape) != 3:  # proximity; 2 more numbers when trained with observe_wheel_speeds
+        return "EpuckProximity-v0", {"observe_wheel_speeds": True} if shape[0] > N_RAYS else {}
     channels_first = shape[0] in (1, 3)
     height, width = shape[1:] if channels_first else shape[:2]
     return "EpuckCamera-v0", {"camera_width": int(width), "camera_height": int(height)}
@@ -131,6 +132,7 @@ def main() -> None:
         obs, proximity = probe_states(*key, args.steps, args.seed)
         controller_actions = controller(proximity).argmax(axis=1)
         where = f"{env_id} {kwargs.get('camera_width', '')}x{kwargs.get('camera_height', '')}".rstrip(" x")
+        where += " + wheel speeds" if kwargs.get("observe_wheel_speeds") else ""
         if key not in baselines_done:
             baselines_done.add(key)
             for name, policy in baselines(controller, args.seed):

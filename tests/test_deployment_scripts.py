@@ -23,10 +23,13 @@ def run(script: str, *args: str) -> str:
 def test_deployed_actions_measures_a_model_beside_its_baselines(tmp_path):
     env = gym.make("EpuckCamera-v0", camera_width=16, camera_height=12)
     BDPI("CnnPolicy", env, n_critics=4, seed=0).save(tmp_path / "camera.zip")
+    wheels = gym.make("EpuckProximity-v0", observe_wheel_speeds=True)
+    BDPI("MlpPolicy", wheels, n_critics=2, seed=0).save(tmp_path / "wheels.zip")
     out = tmp_path / "deployed.csv"
     run(
         "deployed_actions.py",
         f"untrained={tmp_path / 'camera.zip'}",
+        f"wheels={tmp_path / 'wheels.zip'}",
         "--poses",
         "2",
         "--steps",
@@ -35,7 +38,8 @@ def test_deployed_actions_measures_a_model_beside_its_baselines(tmp_path):
         str(out),
     )
     rows = {row["model"]: row for row in csv.DictReader(out.open())}
-    assert set(rows) == {"BraitenbergController (sampled)", "always accelerate both", "untrained"}
+    assert set(rows) == {"BraitenbergController (sampled)", "always accelerate both", "untrained", "wheels"}
+    assert rows["wheels"]["env"] == "EpuckProximity-v0 + wheel speeds"  # run on the observation it was made for
     model = rows["untrained"]
     assert model["env"] == "EpuckCamera-v0 16x12"  # the frame size the model was made for
     shares = [float(model[name]) for name in epuck_gym.ACTION_NAMES]

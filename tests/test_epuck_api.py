@@ -152,6 +152,8 @@ def test_numpy_integer_actions_accepted():
         ({"ray_length": -0.1}, "ray_length must be a positive"),
         ({"speed_increment": float("nan")}, "speed_increment must be a positive"),
         ({"render_size": 0}, "render_size must be a positive integer"),
+        ({"observe_wheel_speeds": "yes"}, "observe_wheel_speeds must be True or False"),
+        ({"obs_mode": "camera", "observe_wheel_speeds": True}, "applies to obs_mode='proximity' only"),
     ],
 )
 def test_bad_constructor_arguments(kwargs, message):
@@ -209,3 +211,27 @@ def test_speed_increment_and_clipping():
     env.reset(seed=1)
     assert env.wheel_speeds == (0.0, 0.0)
     env.close()
+
+
+def test_wheel_speeds_in_info_and_optionally_observed():
+    plain = gym.make("EpuckProximity-v0")
+    env = gym.make("EpuckProximity-v0", observe_wheel_speeds=True)
+    try:
+        low = np.r_[np.zeros(8), -1.0, -1.0].astype(np.float32)
+        assert env.observation_space == gym.spaces.Box(low, np.ones(10, np.float32), dtype=np.float32)
+        obs, info = env.reset(seed=4)
+        plain_obs, plain_info = plain.reset(seed=4)
+        assert np.array_equal(obs[:8], plain_obs) and np.array_equal(obs[8:], [0.0, 0.0])
+        for action in (3, 3, 1, 4, 4, 4, 4):  # up to 0.5/0.75, then into reverse
+            obs, _, _, _, info = env.step(action)
+            plain_obs, _, _, _, plain_info = plain.step(action)
+            top = env.unwrapped.robot.max_wheel_speed
+            assert np.allclose(info["wheel_speeds"], np.array(env.unwrapped.wheel_speeds) / top)
+            assert np.array_equal(obs, info["proximity_and_wheels"]) and obs is not info["proximity_and_wheels"]
+            assert np.array_equal(obs[:8], plain_obs)  # the same physics, two more numbers
+            assert np.array_equal(plain_info["proximity_and_wheels"], obs)
+            assert env.observation_space.contains(obs)
+        assert np.allclose(obs[8:], [-0.25, -0.5])
+    finally:
+        env.close()
+        plain.close()

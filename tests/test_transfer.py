@@ -223,6 +223,31 @@ def test_transfer_on_the_epuck_camera_env():
     env.close()
 
 
+def test_wheel_speed_source_advises_a_camera_learner_through_its_info_entry(tmp_path):
+    import gymnasium as gym
+
+    import epuck_gym  # noqa: F401
+
+    source = BDPI("MlpPolicy", gym.make("EpuckProximity-v0", observe_wheel_speeds=True), seed=0, **TINY)
+    source.save(tmp_path / "wheels.zip")
+    camera = gym.make("EpuckCamera-v0", camera_width=16, camera_height=12)
+    kwargs = {**TINY, "policy_kwargs": dict(net_arch=[8], features_extractor_kwargs=dict(features_dim=16))}
+    fed_proximity = r"observes vectors of shape \(10,\), it was fed shape \(8,\).*advisor_obs_key"
+    with pytest.raises(ValueError, match=fed_proximity):
+        BDPI("CnnPolicy", camera, advisor=str(tmp_path / "wheels.zip"), **kwargs).learn(5)
+    model = BDPI(
+        "CnnPolicy", camera, advisor=str(tmp_path / "wheels.zip"), advisor_obs_key="proximity_and_wheels", **kwargs
+    )
+    model.learn(5)
+    _, info = camera.reset(seed=1)
+    for _ in range(3):
+        _, _, _, _, info = camera.step(3)  # moving: the wheel speeds are not zero
+    obs_tensor, _ = source.policy.obs_to_tensor(info["proximity_and_wheels"][None])
+    expected = source.policy.action_probabilities(obs_tensor).detach().numpy()
+    np.testing.assert_allclose(model.advice([info]), expected, rtol=1e-5)
+    camera.close()
+
+
 # ----------------------------------------------------------------------------------------------
 # Save / load
 # ----------------------------------------------------------------------------------------------

@@ -228,7 +228,9 @@ class EpuckEnv(gym.Env):
     ``1 − min(d, ray_length) / ray_length`` (0 = nothing in range, 1 = touching), float32.
     ``obs_mode="camera"``: the front camera image (camera_height, camera_width, 3) uint8.
     In both modes ``info`` holds ``"proximity"`` (the activations), ``"distances"`` (metres,
-    at most ``ray_length``) and ``"pose"`` (x, y, theta).
+    at most ``ray_length``), ``"pose"`` (x, y, theta), ``"wheel_speeds"`` (the two motor
+    targets / the top speed, in [−1, 1]) and ``"proximity_and_wheels"`` (the two joined: what
+    a policy trained with ``observe_wheel_speeds`` reads, as an advisor's ``advisor_obs_key``).
 
     The default task never terminates an episode; the registered ids truncate them after 500 steps.
 
@@ -240,6 +242,10 @@ class EpuckEnv(gym.Env):
     :param ray_length: proximity ray length from the body surface in metres (default robot only; 0.2).
     :param speed_increment: wheel speed change per accelerate/decelerate action in rad/s
         (default task only; a quarter of the robot's top speed).
+    :param observe_wheel_speeds: proximity mode only: append ``info["wheel_speeds"]`` to the
+        observation (shape ``(n_rays + 2,)``). The paper's robot observes its proximity sensors
+        only; without its wheel speeds a memoryless policy cannot tell a robot pressed against a
+        wall at top speed from one at rest there (docs/results.md, "The source").
     :param render_size: side of the square top-down render in pixels.
     :param robot: the robot (a :class:`BaseRobot`, or a class or factory that makes one);
         default: an :class:`~epuck_gym.envs.robot.Epuck` with the camera and ray arguments above.
@@ -261,6 +267,7 @@ class EpuckEnv(gym.Env):
         ray_length: float | None = None,
         speed_increment: float | None = None,
         render_size: int = 256,
+        observe_wheel_speeds: bool = False,
         *,
         robot: BaseRobot | Callable[[], BaseRobot] | None = None,
         room: BaseRoom | Callable[[], BaseRoom] | None = None,
@@ -276,6 +283,14 @@ class EpuckEnv(gym.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_size = positive_int("render_size", render_size)
+        if not isinstance(observe_wheel_speeds, bool | np.bool_):
+            raise ValueError(f"observe_wheel_speeds must be True or False, got {observe_wheel_speeds!r}")
+        if observe_wheel_speeds and obs_mode != "proximity":
+            raise ValueError(
+                f"observe_wheel_speeds applies to obs_mode='proximity' only (got obs_mode={obs_mode!r}); "
+                "a camera learner's advisor can read info['proximity_and_wheels']"
+            )
+        self.observe_wheel_speeds = bool(observe_wheel_speeds)
         # The camera, ray and speed arguments configure the default robot and task (None: their defaults).
         robot_kwargs = _given(
             camera_width=camera_width, camera_height=camera_height, camera_fov=camera_fov, ray_length=ray_length
@@ -304,7 +319,10 @@ class EpuckEnv(gym.Env):
             raise
         self._n_actions = int(self.task.n_actions)
         self.action_space = spaces.Discrete(self._n_actions)
-        if obs_mode == "proximity":
+        if obs_mode == "proximity" and self.observe_wheel_speeds:
+            low = np.r_[np.zeros(self.robot.n_rays), -1.0, -1.0].astype(np.float32)
+            self.observation_space = spaces.Box(low, np.ones_like(low), dtype=np.float32)
+        elif obs_mode == "proximity":
             self.observation_space = spaces.Box(0.0, 1.0, (self.robot.n_rays,), np.float32)
         else:
             self.observation_space = spaces.Box(
@@ -394,8 +412,19 @@ class EpuckEnv(gym.Env):
         proximity = np.subtract(1.0, fraction, dtype=np.float32)
         self._last_pose = (x, y, theta)
         self._last_fraction = fraction
-        obs = self.robot.camera(x, y, theta) if self._camera else proximity.copy()
-        info = {"proximity": proximity, "pose": np.array((x, y, theta)), "distances": distances}
+        wheels = np.array((self._left, self._right), dtype=np.float32) / np.float32(self.robot.max_wheel_speed)
+        proximity_and_wheels = np.concatenate((proximity, wheels))
+        if self._camera:
+            obs = self.robot.camera(x, y, theta)
+        else:
+            obs = proximity_and_wheels.copy() if self.observe_wheel_speeds else proximity.copy()
+        info = {
+            "proximity": proximity,
+            "pose": np.array((x, y, theta)),
+            "distances": distances,
+            "wheel_speeds": wheels,
+            "proximity_and_wheels": proximity_and_wheels,
+        }
         return obs, info
 
     def _render_topdown(self) -> np.ndarray:

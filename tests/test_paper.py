@@ -124,16 +124,6 @@ def test_profiles_differ_in_how_the_camera_learns_and_settings_in_their_transfer
     assert runs[3].label == "camera, learning time (tl 0.03)"
     assert _params(paper16["camera_both"])["advisor"] == repr(str(runs[0].log_dir / "best_model.zip"))
 
-    # sources observing their wheel speeds advise through the info entry that holds them
-    wheels, runs = commands("deploy-wheels")
-    source_kwargs = wheels["proximity"][wheels["proximity"].index("--env-kwargs") + 1 :]
-    assert source_kwargs[: source_kwargs.index("-params")] == ["observe_wheel_speeds:True"]
-    assert _params(wheels["camera_both"])["advisor_obs_key"] == "'proximity_and_wheels'"
-    assert "advisor_obs_key" not in _params(wheels["camera"])  # no advisor, no key
-    assert "--env-kwargs" not in wheels["camera_learning"]  # the camera learner sees the camera only
-    both = _params(wheels["camera_both"])
-    assert {k: v for k, v in both.items() if k != "advisor_obs_key"} == transfer["camera_both"]
-
 
 def test_an_unknown_profile_is_refused_with_the_known_ones():
     result = subprocess.run(

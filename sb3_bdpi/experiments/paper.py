@@ -22,8 +22,6 @@ Profiles (``--profile``), i.e. how the camera runs learn:
 - ``paper-16x12``: the paper's values (learning rate 1e-6, tl 0.03 and 0.01) on 16x12 frames
   whose pixels are the features of an MLP per critic: the project's first CPU profile.
 - ``paper-cnn`` (also ``--cnn``): the paper's values on 64x48 frames through ``CnnPolicy``.
-- ``deploy-wheels``: ``deploy`` with sources that also observe their wheel speeds
-  (``observe_wheel_speeds=True``), advising through ``info["proximity_and_wheels"]``.
 """
 
 from __future__ import annotations
@@ -33,7 +31,7 @@ import os
 import platform
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 from sb3_bdpi.experiments import grid
@@ -59,8 +57,6 @@ class Profile:
         (``bdpi``, ``bdpi_camera_acting``, ...: the paper's values)
     :param tl: ``learning_advice`` of the learning-time and of the both setting
     :param source_model: the file of a proximity run that advises the camera runs of its seed
-    :param source_env_kwargs: the sources' ``--env-kwargs``
-    :param advisor_obs_key: the ``info`` entry that feeds the advisor (None: BDPI's default)
     """
 
     name: str
@@ -72,8 +68,6 @@ class Profile:
     camera_env_kwargs: tuple[str, ...] = ()
     source_params: tuple[str, ...] = ()
     source_model: str = "best_model.zip"
-    source_env_kwargs: tuple[str, ...] = ()
-    advisor_obs_key: str | None = None
 
 
 PROFILES = {
@@ -110,15 +104,6 @@ PROFILES = {
     # The paper's values on the env's 64x48 frames through CnnPolicy's default encoder
     "paper-cnn": Profile("paper-cnn", camera_steps=10_000, source_steps=15_000, tl=(0.03, 0.01)),
 }
-# The deployment profile with sources that also observe their wheel speeds: without them a robot
-# pressed against a wall cannot tell which way out is due (docs/results.md, "The source"; one
-# seed of three reached 321.9 on the fixed poses, above the controller)
-PROFILES["deploy-wheels"] = replace(
-    PROFILES["deploy"],
-    name="deploy-wheels",
-    source_env_kwargs=("observe_wheel_speeds:True",),
-    advisor_obs_key="proximity_and_wheels",
-)
 
 
 @dataclass(frozen=True)
@@ -189,7 +174,6 @@ def zoo_command(run: Run, steps: int, eval_freq: int, eval_episodes: int, quick:
     conf = setting.conf
     if setting.env == PROXIMITY:
         params += profile.source_params
-        env_kwargs += profile.source_env_kwargs
     else:
         conf = profile.conf or conf
         params += profile.camera_params
@@ -199,8 +183,6 @@ def zoo_command(run: Run, steps: int, eval_freq: int, eval_episodes: int, quick:
         if setting.advised:
             source = Run(SETTINGS[0], run.seed, run.root).log_dir / profile.source_model
             params.append(f"advisor:{str(source)!r}")
-            if profile.advisor_obs_key is not None:
-                params.append(f"advisor_obs_key:{profile.advisor_obs_key!r}")
         else:
             params.append("advisor:None")
     if quick:

@@ -125,10 +125,10 @@ class PolicyAdvisor:
     @th.no_grad()
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         space = self.policy.observation_space
-        if isinstance(space, spaces.Box) and len(space.shape) == 1 and np.shape(obs)[1:] != space.shape:
+        if isinstance(space, spaces.Box) and len(space.shape) == 1 and np.shape(obs)[-1:] != space.shape:
             raise ValueError(
                 f"the advisor's policy observes vectors of shape {space.shape}, it was fed shape "
-                f"{np.shape(obs)[1:]}: set advisor_obs_key to the info entry that holds what it was trained on"
+                f"{np.shape(obs)[-1:]}: set advisor_obs_key to the info entry that holds what it was trained on"
             )
         obs_tensor, _ = self.policy.obs_to_tensor(obs)
         return self.probabilities(obs_tensor).cpu().numpy()

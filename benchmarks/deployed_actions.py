@@ -116,6 +116,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("paths", nargs="+", help="BDPI zips (LABEL=ZIP to name one) or an experiment's --out folder")
     parser.add_argument("--poses", type=int, default=10, help="fixed start poses for the return")
+    parser.add_argument("--pose-seed", type=int, default=POSE_SEED, help="env seed of the first start pose")
     parser.add_argument("--steps", type=int, default=2000, help="probe states to collect")
     parser.add_argument("--seed", type=int, default=0, help="seed of the probe episodes and the controller")
     parser.add_argument("--csv", type=Path, help="also write the table as CSV")
@@ -136,20 +137,21 @@ def main() -> None:
         if key not in baselines_done:
             baselines_done.add(key)
             for name, policy in baselines(controller, args.seed):
-                returns = evaluate_fixed_poses(env_id, policy, args.poses, **kwargs).returns
+                returns = evaluate_fixed_poses(env_id, policy, args.poses, args.pose_seed, **kwargs).returns
                 rows.append({"model": name, "env": where} | return_columns(returns))
 
         def deployed(o: np.ndarray, i: dict, model: BDPI = model) -> int:
             return int(model.predict(o, deterministic=True)[0])
 
-        returns = evaluate_fixed_poses(env_id, deployed, args.poses, **kwargs).returns
+        returns = evaluate_fixed_poses(env_id, deployed, args.poses, args.pose_seed, **kwargs).returns
         actions, _ = model.predict(obs, deterministic=True)
         row = {"model": label, "env": where} | return_columns(returns)
         row |= action_columns(np.asarray(actions), controller_actions)
         rows.append(row | {"critics agree": critics_agreement(model, obs)})
         print(f"done: {label}", flush=True)
     columns = ["model", "env", "return", "min", *ACTION_NAMES, "turns or brakes", "agrees", "critics agree"]
-    print(f"\n{args.poses} fixed start poses (env seeds {POSE_SEED}..), {args.steps} probe states (seed {args.seed})\n")
+    poses = f"{args.poses} fixed start poses (env seeds {args.pose_seed}..)"
+    print(f"\n{poses}, {args.steps} probe states (seed {args.seed})\n")
     print("| " + " | ".join(columns) + " |")
     print("|---|---|" + "---:|" * (len(columns) - 2))
     for row in rows:

@@ -31,10 +31,14 @@ class FixedPoseEvaluation:
         return np.bincount(self.actions, minlength=n_actions) / max(len(self.actions), 1)
 
 
-def evaluate_fixed_poses(env: gym.Env | str, policy: Policy, poses: int = 10, **env_kwargs: Any) -> FixedPoseEvaluation:
+def evaluate_fixed_poses(
+    env: gym.Env | str, policy: Policy, poses: int = 10, first_seed: int = POSE_SEED, **env_kwargs: Any
+) -> FixedPoseEvaluation:
     """Run ``policy`` for one full episode from each of ``poses`` fixed start poses.
 
     :param env: an env id (made with ``env_kwargs``, closed afterwards) or an env
+    :param first_seed: env seed of the first pose (``POSE_SEED``: the project's 10 fixed poses;
+        another range, e.g. 2000, gives poses to choose settings on without touching those)
     """
     if poses < 1:
         raise ValueError(f"poses must be >= 1, got {poses}")
@@ -43,7 +47,7 @@ def evaluate_fixed_poses(env: gym.Env | str, policy: Policy, poses: int = 10, **
     returns, actions = [], []
     try:
         for k in range(poses):
-            obs, info = env.reset(seed=POSE_SEED + k)
+            obs, info = env.reset(seed=first_seed + k)
             total, done = 0.0, False
             while not done:
                 action = int(policy(obs, info))

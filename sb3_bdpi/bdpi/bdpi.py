@@ -24,6 +24,7 @@ from sb3_bdpi.bdpi.fits import BACKENDS, PyTorchFits, make_fits
 from sb3_bdpi.bdpi.policies import BDPIPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
 from sb3_bdpi.bdpi.targets import critic_target
 from sb3_bdpi.common.buffers import AdvisedDictReplayBuffer, AdvisedReplayBuffer
+from sb3_bdpi.common.fading import Share, current, fading
 from sb3_bdpi.common.imports import import_object
 from sb3_bdpi.common.memory import keep_freed_memory
 from sb3_bdpi.common.transfer import Transfer
@@ -99,7 +100,15 @@ class BDPI(OffPolicyAlgorithm):
     :param acting_advice: Transfer at acting time: sample executed actions from
         pi * pi_src / (pi . pi_src) instead of pi
     :param learning_advice: Transfer at learning time, the paper's ``tl`` in [0, 1]: weight of the
-        shaped policy in the actor's target (Eq. 5). 0 gives the plain BDPI actor update.
+        shaped policy in the actor's target (Eq. 5). 0 gives the plain BDPI actor update. A
+        ``(start, end)`` pair fades it linearly over training, so that the critics' greedy
+        actions take over the actor's target (or a callable of ``progress_remaining``)
+    :param advised_episodes: With ``acting_advice``, the share of episodes acted with advice;
+        the others the learner acts alone, as it will once deployed, and their states are
+        stored with the advisor's advice all the same, so that learning-time transfer labels the
+        learner's own mistakes (as DAgger does) and the critics learn what they cost. Drawn per
+        episode and env; a ``(start, end)`` pair fades it linearly over training. 1: every
+        episode advised (the paper's acting-time transfer)
     :param replay_buffer_class: Replay buffer class to use. If ``None``, it will be automatically selected.
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
     :param optimize_memory_usage: Enable a memory efficient variant of the replay buffer
@@ -148,7 +157,8 @@ class BDPI(OffPolicyAlgorithm):
         advisor: Any = None,
         advisor_obs_key: str = "proximity",
         acting_advice: bool = True,
-        learning_advice: float = 0.0,
+        learning_advice: Share = 0.0,
+        advised_episodes: Share = 1.0,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
@@ -208,11 +218,14 @@ class BDPI(OffPolicyAlgorithm):
         self.backend = backend
         self.acting_advice = acting_advice
         self.learning_advice = learning_advice
+        self.advised_episodes = advised_episodes
+        self._advised_envs: np.ndarray | None = None  # which envs' current episodes are advised
         # The advisor, its info key and the advice of the current states (saved with the model)
         self.transfer = Transfer(advisor, advisor_obs_key)
         self._check_hyperparameters()
 
-        if advisor is None and learning_advice > 0 and _init_setup_model:
+        tl = fading("learning_advice", learning_advice)
+        if advisor is None and max(tl(1.0), tl(0.0)) > 0 and _init_setup_model:
             warnings.warn(
                 f"learning_advice={learning_advice} has no effect without an advisor (the advice is uniform, "
                 "which leaves the actor's target unchanged): pass advisor=... or set learning_advice=0",
@@ -313,6 +326,7 @@ class BDPI(OffPolicyAlgorithm):
             actor_update=self.actor_update,
             backend=self.backend,
             learning_advice=self.learning_advice,
+            advised_episodes=self.advised_episodes,
             policy_kwargs=self.policy_kwargs,
         )
 
@@ -333,7 +347,24 @@ class BDPI(OffPolicyAlgorithm):
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         if env_reset:  # new first states (a new env after set_env, too): their advice
             self.transfer.start(self.env.unwrapped.reset_infos)  # type: ignore[union-attr]
+            self._advised_envs = None
         return result
+
+    def _current_share(self, name: str) -> float:
+        """``learning_advice`` or ``advised_episodes`` where training is now."""
+        return current(name, getattr(self, name), self._current_progress_remaining)
+
+    def _draw_advised(self, new_episodes: np.ndarray) -> np.ndarray:
+        """Which envs act with advice: drawn again (``advised_episodes``) where an episode starts."""
+        if self._advised_envs is None or len(self._advised_envs) != len(new_episodes):
+            self._advised_envs, new_episodes = np.ones(len(new_episodes), dtype=bool), np.ones_like(new_episodes)
+        share = self._current_share("advised_episodes")
+        if share < 1.0:
+            draws = np.random.random(len(new_episodes)) < share
+            self._advised_envs = np.where(new_episodes, draws, self._advised_envs)
+        else:
+            self._advised_envs = self._advised_envs | new_episodes
+        return self._advised_envs
 
     def _store_transition(
         self,
@@ -348,6 +379,7 @@ class BDPI(OffPolicyAlgorithm):
         acted_in = self.transfer.step(dones, infos, self.env.unwrapped.reset_infos)  # type: ignore[union-attr]
         replay_buffer.stage_advice(acted_in)  # type: ignore[attr-defined]
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+        self._draw_advised(np.asarray(dones, dtype=bool))  # the next episodes: advised or alone
 
     # ----------------------------------------------------------------------------------------
     # Acting
@@ -365,7 +397,10 @@ class BDPI(OffPolicyAlgorithm):
         with th.no_grad():
             probs = self.policy.action_probabilities(obs_tensor)
             if self.transfer.active and self.acting_advice:  # transfer at acting time (Eq. 3)
-                probs = self.transfer.shape(probs)
+                if self._advised_envs is None or len(self._advised_envs) != n_envs:
+                    self._draw_advised(np.ones(n_envs, dtype=bool))
+                advised = th.as_tensor(self._advised_envs, device=probs.device).unsqueeze(-1)
+                probs = th.where(advised, self.transfer.shape(probs), probs)  # unadvised: the learner alone
         actions = th.multinomial(probs, 1).squeeze(-1).cpu().numpy()
         return actions, actions
 
@@ -378,6 +413,7 @@ class BDPI(OffPolicyAlgorithm):
         self._update_learning_rate(policy.critic_optimizer)
         update_learning_rate(policy.actor_optimizer, self.actor_lr_schedule(self._current_progress_remaining))
 
+        tl = self._current_share("learning_advice")  # Eq. 5's tl, where training is now
         for _ in range(gradient_steps):
             # Every critic i gets its own minibatch b_i from the shared buffer: rows (N_c, B) of
             # the sampled batch (None: the batch holds the N_c minibatches in turn)
@@ -405,9 +441,7 @@ class BDPI(OffPolicyAlgorithm):
             groups = self.n_critics if self.actor_update == "sequential" else 1
             with th.set_grad_enabled(fits.actor_takes_forward and groups == 1):  # the joint fit's first forward too
                 pi = policy.action_probabilities(s, preprocessed=True)  # before the update: also the logs'
-            actor_loss = fits.fit_actor(
-                s, q_a, advice, self.actor_lambda, self.learning_advice, self.actor_epochs, groups, rows, pi
-            )
+            actor_loss = fits.fit_actor(s, q_a, advice, self.actor_lambda, tl, self.actor_epochs, groups, rows, pi)
 
         self._n_updates += gradient_steps
         probs = pi.detach()  # the actor before its last update
@@ -418,6 +452,8 @@ class BDPI(OffPolicyAlgorithm):
         self.logger.record("train/q_mean", q_a.mean().item())
         self.logger.record("train/actor_learning_rate", self.actor_lr_schedule(self._current_progress_remaining))
         if self.transfer.active:  # how often the actor's most likely action is the advisor's
+            self.logger.record("train/learning_advice", tl)
+            self.logger.record("train/advised_episodes", self._current_share("advised_episodes"))
             agreement = (probs.argmax(dim=-1) == batch.advice.argmax(dim=-1)).float().mean().item()
             self.logger.record("train/advice_agreement", agreement)
 
@@ -496,8 +532,8 @@ def _check_arguments(**kwargs: Any) -> None:
         value = kwargs[name]
         if not 0.0 < float(value) <= 1.0:
             raise ValueError(f"{name} must be in (0, 1], got {value!r}")
-    if not 0.0 <= float(kwargs["learning_advice"]) <= 1.0:
-        raise ValueError(f"learning_advice (the paper's tl) must be in [0, 1], got {kwargs['learning_advice']!r}")
+    for name in ("learning_advice", "advised_episodes"):  # a share, or a fade from start to end
+        fading(name, kwargs[name])
     if not 0.0 <= float(kwargs["gamma"]) <= 1.0:
         raise ValueError(f"gamma must be in [0, 1], got {kwargs['gamma']!r}")
     policy_kwargs = kwargs["policy_kwargs"] or {}

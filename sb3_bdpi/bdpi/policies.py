@@ -237,8 +237,10 @@ class BDPIPolicy(BasePolicy):
     def preprocess(self, obs: PyTorchObs) -> PyTorchObs:
         """Observations as the features extractors take them (images scaled to [0, 1], one-hot, ...)."""
         if self.normalize_images and isinstance(obs, th.Tensor) and is_image_space(self.observation_space):
-            # SB3's obs.float() / 255 allocates twice: scaling in place is ~40% cheaper on a
-            # training batch of 8,192 camera frames
+            if obs.dtype == th.float32:  # to() would return the caller's own tensor (or array's memory)
+                return obs * (1.0 / 255.0)
+            # SB3's obs.float() / 255 allocates twice: scaling the fresh float copy of uint8 frames
+            # in place is ~40% cheaper on a training batch of 8,192 camera frames
             return obs.to(th.float32).mul_(1.0 / 255.0)
         return preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
 

@@ -263,6 +263,26 @@ def test_spec_advisors_come_back_after_load(tmp_path):
         loaded.learn(30, reset_num_timesteps=False)
 
 
+def test_a_relative_advisor_path_means_the_same_file_wherever_the_model_is_loaded(tmp_path, monkeypatch):
+    lab, elsewhere = tmp_path / "lab", tmp_path / "elsewhere"
+    lab.mkdir(), elsewhere.mkdir()
+    for directory, seed in ((lab, 0), (elsewhere, 1)):  # two different policies, both named src.zip
+        PPO("MlpPolicy", HiddenGoalEnv(observable=True), seed=seed).save(directory / "src.zip")
+    infos = [{"proximity": np.eye(4, dtype=np.float32)[i]} for i in range(4)]
+    for spec in ("src.zip", {"path": "src.zip"}):
+        monkeypatch.chdir(lab)
+        model = BDPI("MlpPolicy", HiddenGoalEnv(), advisor=spec, seed=0, **TINY).learn(30)
+        model.save("model")
+        monkeypatch.chdir(elsewhere)
+        loaded = BDPI.load(lab / "model", env=HiddenGoalEnv())
+        np.testing.assert_allclose(loaded.advice(infos), model.advice(infos))
+        assert not np.allclose(make_advisor(spec)(np.eye(4, dtype=np.float32)), model.advice(infos))
+    (lab / "src.zip").unlink()
+    with pytest.warns(UserWarning, match=str(lab / "src.zip")):
+        loaded = BDPI.load(lab / "model", env=HiddenGoalEnv())
+    assert loaded.advisor is None and str(lab / "src.zip") in loaded.unsaved_advisor
+
+
 @pytest.mark.parametrize("source", ["callable", "model"])
 def test_object_advisor_absence_is_stated_and_it_can_be_reattached(tmp_path, source):
     advisor = perfect_advisor if source == "callable" else PPO("MlpPolicy", HiddenGoalEnv())

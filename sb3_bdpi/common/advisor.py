@@ -13,7 +13,8 @@ action probabilities ``(n, n_actions)``. :func:`make_advisor` also builds one fr
   ``{"path": "source.zip", "temperature": 0.1}`` or
   ``{"callable": "epuck_gym:BraitenbergController", "kwargs": {"start": 0.1}}``.
 
-Specs (strings and dicts) are saved with the model and resolved again on load.
+Specs (strings and dicts) are saved with the model and resolved again on load; a path is saved
+absolute, so a model loaded from another directory is advised by the file it was trained with.
 """
 
 from __future__ import annotations
@@ -41,6 +42,20 @@ def is_spec(advisor: Any) -> bool:
     return isinstance(advisor, (str, dict, os.PathLike))
 
 
+def _is_path(advisor: str) -> bool:
+    return advisor.endswith(".zip") or os.path.exists(advisor)
+
+
+def anchored(advisor: Any) -> Any:
+    """The advisor with a ``.zip`` path made absolute, so that a saved model refers to the same file
+    wherever it is loaded from (a relative path would be resolved against the new working directory)."""
+    if isinstance(advisor, os.PathLike) or (isinstance(advisor, str) and _is_path(advisor)):
+        return os.path.abspath(advisor)
+    if isinstance(advisor, dict) and isinstance(advisor.get("path"), (str, os.PathLike)):
+        return {**advisor, "path": os.path.abspath(advisor["path"])}
+    return advisor
+
+
 def make_advisor(advisor: Any) -> AdviceFn:
     """Resolve an advisor (callable, SB3 model or policy, ``.zip`` path, or spec) to a callable."""
     if isinstance(advisor, os.PathLike):
@@ -48,7 +63,7 @@ def make_advisor(advisor: Any) -> AdviceFn:
     if isinstance(advisor, dict):
         return _from_dict(advisor)
     if isinstance(advisor, str):
-        if advisor.endswith(".zip") or os.path.exists(advisor):
+        if _is_path(advisor):
             return PolicyAdvisor(load_policy(advisor))
         return _from_import(advisor, {})
     if isinstance(advisor, BaseAlgorithm):

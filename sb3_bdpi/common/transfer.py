@@ -15,7 +15,7 @@ import numpy as np
 import torch as th
 
 from sb3_bdpi.bdpi.targets import policy_shaping
-from sb3_bdpi.common.advisor import check_advice, is_spec, make_advisor
+from sb3_bdpi.common.advisor import anchored, check_advice, is_spec, make_advisor
 
 
 class Transfer:
@@ -39,7 +39,7 @@ class Transfer:
     def set_advisor(self, advisor: Any) -> None:
         """Attach (or, with ``None``, remove) the advisor; the advice of the current states is dropped."""
         self.advise = make_advisor(advisor) if advisor is not None else None
-        self.advisor = advisor
+        self.advisor = anchored(advisor)  # a path, absolute: the same file wherever the model is loaded
         self.unsaved, self._pending_spec, self.last_advice = None, False, None
         if self.n_actions is not None:
             self.check_actions(self.n_actions)

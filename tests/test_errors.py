@@ -1,4 +1,5 @@
 import gymnasium as gym
+import numpy as np
 import pytest
 from stable_baselines3.common.envs import IdentityEnv, IdentityEnvBox, IdentityEnvMultiBinary, IdentityEnvMultiDiscrete
 
@@ -20,7 +21,7 @@ def test_non_discrete_actions_are_rejected(env):
         (dict(actor_epochs=-1), "actor_epochs must be an integer >= 1"),
         (dict(n_critic_iterations=0), "n_critic_iterations must be an integer >= 1"),
         (dict(batch_size=0), "batch_size must be an integer >= 1"),
-        (dict(batch_size=512, buffer_size=100), r"batch_size \(512\) is larger than buffer_size \(100\)"),
+        (dict(n_steps=3), r"one-step critic targets only \(n_steps=1\), got n_steps=3"),
         (dict(critic_alpha=0.0), r"critic_alpha must be in \(0, 1\]"),
         (dict(critic_alpha=1.5), r"critic_alpha must be in \(0, 1\]"),
         (dict(actor_lambda=-0.1), r"actor_lambda must be in \(0, 1\]"),
@@ -33,6 +34,16 @@ def test_non_discrete_actions_are_rejected(env):
 def test_bad_hyperparameters(kwargs, message):
     with pytest.raises(ValueError, match=message):
         BDPI("MlpPolicy", IdentityEnv(2), **kwargs)
+
+
+def test_a_batch_larger_than_the_buffer_is_drawn_with_replacement_as_sb3_does():
+    model = BDPI("MlpPolicy", IdentityEnv(2), n_critics=2, batch_size=64, buffer_size=20, learning_starts=8)
+    model.learn(40)
+    assert np.isfinite(model.logger.name_to_value["train/critic_loss"])
+    for sampling in ("independent", "bootstrap"):
+        BDPI("MlpPolicy", IdentityEnv(2), n_critics=2, batch_size=64, buffer_size=20, critic_sampling=sampling).learn(
+            300
+        )
 
 
 def test_hyperparameters_changed_after_construction_are_checked_before_learning():

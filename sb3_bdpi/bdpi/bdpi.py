@@ -55,12 +55,16 @@ class BDPI(OffPolicyAlgorithm):
     :param buffer_size: size of the replay buffer, shared by all critics
     :param learning_starts: how many steps of the model to collect transitions for before learning starts
         (actions are sampled from the actor from the first step, never uniformly)
-    :param batch_size: Minibatch size of each critic; every critic gets its own minibatch
+    :param batch_size: Minibatch size of each critic; every critic gets its own minibatch, drawn
+        with replacement as SB3 draws minibatches (so it may exceed what the buffer holds)
     :param gamma: the discount factor (not stated by the paper; 0.99)
     :param train_freq: Update the model every ``train_freq`` steps. Alternatively pass a tuple of frequency and unit
         like ``(5, "step")`` or ``(2, "episode")``.
     :param gradient_steps: How many training epochs (sample, critic and actor updates) to do after each rollout
         (see ``train_freq``). Set to ``-1`` means to do as many as steps done in the environment during the rollout.
+    :param n_steps: Only 1 (the default), which SB3's other off-policy algorithms also take: BDPI's
+        critics are off-policy, and an uncorrected n-step return would learn the value of the
+        behaviour policy (with acting-time transfer, the advisor's); any other value is refused
     :param n_critics: Number of critics N_c, each a pair of Q-functions Q^A and Q^B
     :param critic_sampling: How the critics' minibatches are drawn. ``"independent"`` (the
         papers'): every critic samples its own ``batch_size`` transitions from the buffer.
@@ -145,6 +149,7 @@ class BDPI(OffPolicyAlgorithm):
         gamma: float = 0.99,
         train_freq: int | tuple[int, str] = 1,
         gradient_steps: int = 1,
+        n_steps: int = 1,
         n_critics: int = 16,
         critic_sampling: str = "auto",
         n_critic_iterations: int = 1,
@@ -207,6 +212,7 @@ class BDPI(OffPolicyAlgorithm):
                 "outputs are actions 0..n-1. Shift the env's actions with a gymnasium ActionWrapper."
             )
         self.actor_learning_rate = actor_learning_rate
+        self.n_steps = n_steps
         self.n_critics = n_critics
         self.critic_sampling = critic_sampling
         self.n_critic_iterations = n_critic_iterations
@@ -315,6 +321,7 @@ class BDPI(OffPolicyAlgorithm):
         _check_arguments(
             buffer_size=self.buffer_size,
             batch_size=self.batch_size,
+            n_steps=self.n_steps,
             gamma=self.gamma,
             n_critics=self.n_critics,
             critic_sampling=self.critic_sampling,
@@ -517,10 +524,12 @@ def _check_arguments(**kwargs: Any) -> None:
         "actor_epochs",
     ):
         positive_int(name)
-    if kwargs["batch_size"] > kwargs["buffer_size"]:
+    # batch_size > buffer_size is allowed: minibatches are drawn with replacement, as SB3 draws them
+    if kwargs["n_steps"] != 1:
         raise ValueError(
-            f"batch_size ({kwargs['batch_size']}) is larger than buffer_size ({kwargs['buffer_size']}): "
-            "each critic's minibatch must fit in the replay buffer"
+            f"BDPI takes one-step critic targets only (n_steps=1), got n_steps={kwargs['n_steps']!r}. Its critics "
+            "are off-policy (Eq. 1 learns Q* from whatever policy acted, the advisor included); an uncorrected "
+            "n-step return would learn the value of the behaviour that collected the data instead"
         )
     if kwargs["actor_update"] not in ACTOR_UPDATES:
         raise ValueError(f"actor_update must be one of {ACTOR_UPDATES}, got {kwargs['actor_update']!r}")

@@ -13,6 +13,9 @@ import importlib.resources
 import importlib.util
 import inspect
 import os
+import random
+import time
+import traceback
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -222,16 +225,21 @@ def convert_bdpi_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
 
 
 def heartbeat_storage(url: str | None, interval: int | None = None) -> optuna.storages.RDBStorage | None:
-    """The Optuna storage for ``--storage url``, with heartbeats, where the zoo would open it without.
+    """The Optuna storage for ``--storage url``, with heartbeats, opened safely beside other workers.
 
     The zoo hands the URL to Optuna as a string, which opens a database storage without
     heartbeats: a trial whose worker is killed stays RUNNING forever. With heartbeats every
     running trial writes one every ``interval`` seconds; when a worker starts a trial, trials
     silent for 4 intervals are marked FAIL and queued again (WAITING, same parameters) once.
 
+    Optuna creates its tables when a storage is first opened, which is not safe when several
+    workers open an empty database at once (PostgreSQL: ``UniqueViolation ... CREATE TYPE``):
+    a worker that loses that race retries (:func:`open_rdb_storage`).
+
     :param url: an SQLAlchemy URL (``postgresql://user@host/db``, ``sqlite:///file.db``, ...)
-    :param interval: seconds between heartbeats (default: ``$SB3_BDPI_OPTUNA_HEARTBEAT`` or 30)
-    :return: None for no storage, a ``.log`` journal file (the zoo opens those itself) or interval 0
+    :param interval: seconds between heartbeats (default: ``$SB3_BDPI_OPTUNA_HEARTBEAT`` or 30;
+        0: no heartbeats)
+    :return: None for no storage or a ``.log`` journal file (the zoo opens those itself)
     """
     import optuna
 
@@ -239,7 +247,7 @@ def heartbeat_storage(url: str | None, interval: int | None = None) -> optuna.st
         return None
     interval = int(os.environ.get(HEARTBEAT_ENV, HEARTBEAT_S)) if interval is None else interval
     if interval <= 0:
-        return None
+        return open_rdb_storage(url)
     retry = (
         getattr(optuna.storages, "RetryHeartbeatStaleTrialCallback", None) or optuna.storages.RetryFailedTrialCallback
     )
@@ -250,17 +258,47 @@ def heartbeat_storage(url: str | None, interval: int | None = None) -> optuna.st
     )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        return optuna.storages.RDBStorage(
+        return open_rdb_storage(
             url, heartbeat_interval=interval, grace_period=4 * interval, **{callback: retry(max_retry=1)}
         )
+
+
+def open_rdb_storage(url: str, attempts: int = 20, **kwargs: Any) -> optuna.storages.RDBStorage:
+    """``optuna.storages.RDBStorage(url, **kwargs)``, retried while other workers create the schema.
+
+    Optuna's maintainers advise creating the storage once before starting workers; this makes
+    that unnecessary. A worker whose ``CREATE TYPE``/``CREATE TABLE`` or version row collides
+    with another's (an ``IntegrityError`` or ``ProgrammingError``) waits a random moment and
+    opens the storage again, which then finds the tables in place. Other errors (a refused
+    connection, a wrong password) are raised at once.
+    """
+    import optuna
+    import sqlalchemy.exc
+
+    for attempt in range(attempts):
+        try:
+            return optuna.storages.RDBStorage(url, **kwargs)
+        except (sqlalchemy.exc.IntegrityError, sqlalchemy.exc.ProgrammingError):
+            if attempt == attempts - 1:
+                raise
+            time.sleep(random.uniform(0.05, 0.25) * (attempt + 1))
+    raise AssertionError("unreachable")
+
+
+def close_storage(storage: optuna.storages.BaseStorage) -> None:
+    """Release a database storage's connections (its engine's pool)."""
+    engine = getattr(storage, "engine", None)
+    if engine is not None:
+        storage.remove_session()  # type: ignore[attr-defined]
+        engine.dispose()
 
 
 def _use_heartbeat_storage() -> None:
     """Make the zoo's ``-optimize`` open a database ``--storage`` with :func:`heartbeat_storage`.
 
     The zoo builds its ``ExperimentManager`` by that name in ``rl_zoo3.train``; this puts a
-    subclass there whose optimization passes the storage object to ``optuna.create_study``
-    instead of the URL (the rest of the zoo's optimization, report included, is unchanged).
+    subclass there whose optimization gives the zoo's ``optuna.create_study`` call the storage
+    object instead of the URL (the rest of the zoo's optimization, report included, is unchanged).
     """
     import rl_zoo3.train
     from rl_zoo3.exp_manager import ExperimentManager
@@ -275,39 +313,77 @@ def _use_heartbeat_storage() -> None:
             storage = heartbeat_storage(self.storage)
             if storage is None:
                 return super().hyperparameters_optimization()
-            with _create_study_with(storage):
-                try:
-                    return super().hyperparameters_optimization()
-                except ValueError:
-                    # The zoo reports study.best_trial, which does not exist while every finished
-                    # trial of the shared study was pruned or failed: say so instead of crashing
-                    import optuna
-
-                    study = optuna.load_study(study_name=self.study_name, storage=storage)
-                    if study.get_trials(states=(optuna.trial.TrialState.COMPLETE,)):
-                        raise
-                    print(
-                        f"No trial of study {self.study_name!r} has completed yet (every finished "
-                        "trial was pruned or failed): no best trial and no report; run more trials."
-                    )
+            zoo_optuna = _OptunaOnStorage(storage)
+            try:
+                with _zoo_module_uses(zoo_optuna):
+                    try:
+                        return super().hyperparameters_optimization()
+                    except ValueError as error:
+                        if not _no_completed_trial(error, zoo_optuna.study):
+                            raise
+                        print(
+                            f"No trial of study {zoo_optuna.study.study_name!r} has completed yet (every "  # type: ignore[union-attr]
+                            "finished trial was pruned or failed): no best trial and no report; run more trials."
+                        )
+            finally:
+                close_storage(storage)
 
     rl_zoo3.train.ExperimentManager = HeartbeatExperimentManager  # type: ignore[misc]
 
 
-@contextmanager
-def _create_study_with(storage: optuna.storages.BaseStorage) -> Iterator[None]:
-    """While inside: ``optuna.create_study`` given a storage URL uses ``storage`` instead."""
-    import optuna
+class _OptunaOnStorage:
+    """``optuna`` as the zoo's ``exp_manager`` module sees it during one optimization: its
+    ``create_study(storage=<url>)`` opens ``storage`` instead, and the study is kept. Everything
+    else is optuna's own; optuna itself is not modified."""
 
-    create_study = optuna.create_study
+    def __init__(self, storage: optuna.storages.BaseStorage) -> None:
+        import optuna
 
-    def create_study_on_storage(*args: Any, **kwargs: Any) -> optuna.Study:
+        self._optuna, self._storage = optuna, storage
+        self.study: optuna.Study | None = None
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._optuna, name)
+
+    def create_study(self, *args: Any, **kwargs: Any) -> optuna.Study:
         if isinstance(kwargs.get("storage"), str):
-            kwargs["storage"] = storage
-        return create_study(*args, **kwargs)
+            kwargs["storage"] = self._storage
+        study = self._optuna.create_study(*args, **kwargs)
+        wanted = kwargs.get("direction", "minimize")
+        if study.directions != [self._optuna.study.StudyDirection[str(wanted).upper()]]:
+            # optuna loads a stored study of the other direction silently: its "best" trial would be the worst
+            raise ValueError(
+                f"study {study.study_name!r} in the storage {_directions(study)}, and the zoo {wanted}s the "
+                "evaluation return: pass another --study-name (or delete that study)"
+            )
+        self.study = study
+        return study
 
-    optuna.create_study = create_study_on_storage  # type: ignore[assignment]
+
+def _directions(study: optuna.Study) -> str:
+    return "optimizes in direction " + ", ".join(d.name.lower() for d in study.directions)
+
+
+@contextmanager
+def _zoo_module_uses(zoo_optuna: _OptunaOnStorage) -> Iterator[None]:
+    import rl_zoo3.exp_manager
+
+    original = rl_zoo3.exp_manager.optuna
+    rl_zoo3.exp_manager.optuna = zoo_optuna  # type: ignore[assignment]
     try:
         yield
     finally:
-        optuna.create_study = create_study  # type: ignore[assignment]
+        rl_zoo3.exp_manager.optuna = original
+
+
+def _no_completed_trial(error: ValueError, study: optuna.Study | None) -> bool:
+    """Whether ``error`` is the zoo asking for ``study.best_trial`` of a study with no completed
+    trial (every finished one pruned or failed), and nothing else."""
+    import optuna
+
+    from_best_trial = any(frame.name == "best_trial" for frame in traceback.extract_tb(error.__traceback__))
+    return (
+        from_best_trial
+        and study is not None
+        and not study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
+    )

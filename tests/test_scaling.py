@@ -122,7 +122,9 @@ def _has_user(name: str) -> bool:
         return False
 
 
-def tuning_worker(url: str, logs: Path, steps: int, trials: int) -> subprocess.Popen:
+def tuning_worker(
+    url: str, logs: Path, steps: int, trials: int, study: str | None = STUDY, params: tuple[str, ...] = ()
+) -> subprocess.Popen:
     """One ``-optimize`` worker of the shared study, with tiny budgets and 1 s heartbeats."""
     command = [
         *TRAIN,
@@ -131,8 +133,7 @@ def tuning_worker(url: str, logs: Path, steps: int, trials: int) -> subprocess.P
         "-optimize",
         "--storage",
         url,
-        "--study-name",
-        STUDY,
+        *(("--study-name", study) if study else ()),
         "--n-trials",
         str(trials),
         "-n",
@@ -152,10 +153,75 @@ def tuning_worker(url: str, logs: Path, steps: int, trials: int) -> subprocess.P
         "--no-optim-plots",
         "-params",
         f"learning_starts:{steps - 20}",  # a few training steps, whatever the sampled sizes
+        *params,
     ]
     env = {**os.environ, "SB3_BDPI_OPTUNA_HEARTBEAT": "1"}
     log = open(logs.parent / f"worker-{time.monotonic_ns()}.log", "w")
     return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+
+
+def fresh_database(url: str, name: str) -> str:
+    """The URL of a new, empty database on the server of ``url``."""
+    import psycopg
+
+    server, _ = url.rsplit("/", 1)
+    host, port = server.split("@")[1].split(":")
+    with psycopg.connect(host=host, port=int(port), user="bdpi", dbname="postgres", autocommit=True) as db:
+        db.execute(f"CREATE DATABASE {name}")
+    return f"{server}/{name}"
+
+
+def worker_logs(logs: Path) -> str:
+    return "\n".join(f"==== {log.name}\n{log.read_text()[-4000:]}" for log in logs.parent.glob("worker-*.log"))
+
+
+def test_tuning_workers_started_together_on_an_empty_database_all_run(postgres, tmp_path):
+    """Optuna's schema creation races when workers open an empty database at once; each worker
+    must still run its trials (4 started in the same moment, as docs/zoo.md tells users to)."""
+    import optuna
+
+    url = fresh_database(postgres, "bdpi_race")
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    workers = [tuning_worker(url, logs, steps=200, trials=1) for _ in range(4)]
+    codes = [worker.wait(300) for worker in workers]
+    if any(codes):
+        print(worker_logs(logs))
+    assert codes == [0, 0, 0, 0], "a tuning worker failed: the logs are in the captured output"
+    assert len(optuna.load_study(study_name=STUDY, storage=url).get_trials()) == 4
+
+
+def test_a_tuning_error_reaches_the_user_with_a_non_zero_exit(postgres, tmp_path):
+    """A stored study of the other direction is refused by optuna: the worker says so and fails."""
+    import optuna
+
+    url = fresh_database(postgres, "bdpi_direction")
+    optuna.create_study(study_name="minimized", storage=url, direction="minimize")
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    worker = tuning_worker(url, logs, steps=200, trials=1, study="minimized")
+    assert worker.wait(300) != 0
+    assert "direction" in worker_logs(logs) and "has completed yet" not in worker_logs(logs)
+
+
+def test_a_worker_without_study_name_among_several_studies_reports_its_own(postgres, tmp_path):
+    """No --study-name: the zoo's new study is the one reported on, whatever else the database holds.
+    Every trial here fails its training (an advised share out of range) and is pruned."""
+    import optuna
+
+    url = fresh_database(postgres, "bdpi_several")
+    for name in ("one", "two"):
+        optuna.create_study(study_name=name, storage=url, direction="maximize")
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    out_of_range = "advised_episodes:lambda progress: 2.0"  # accepted by the constructor, refused by learn()
+    worker = tuning_worker(url, logs, steps=200, trials=1, study=None, params=(out_of_range,))
+    code = worker.wait(300)
+    said = worker_logs(logs)
+    assert code == 0, said
+    assert "has completed yet" in said
+    names = {summary.study_name for summary in optuna.get_all_study_summaries(url)}
+    assert len(names) == 3 and {"one", "two"} < names
 
 
 def test_tuning_workers_share_one_study_on_postgresql(postgres, tmp_path):

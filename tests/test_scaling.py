@@ -23,6 +23,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -502,22 +503,49 @@ def test_a_failed_job_stops_only_the_jobs_that_need_it(tmp_path, capsys):
     assert "(finished)" in capsys.readouterr().out
 
 
-def test_an_interrupted_grid_leaves_no_job_running(tmp_path):
-    """Ctrl-C (SIGINT to the runner alone): the jobs' processes are killed, nothing is finished."""
+def descendants(pid: int) -> list[int]:
+    """``pid``'s children, their children, and so on."""
+    found, frontier = [], [pid]
+    while frontier:
+        frontier = [child for parent in frontier for child in children(parent)]
+        found += frontier
+    return found
+
+
+def alive(pids: list[int]) -> list[int]:
+    return [p for p in pids if Path(f"/proc/{p}").exists() and "zombie" not in _state(p)]
+
+
+def wait_until(condition: Callable[[], bool], timeout: float = 300.0) -> bool:
+    """Poll ``condition`` until it holds (a busy machine may take long; never a fixed short budget)."""
+    deadline = time.monotonic() + timeout
+    while not condition() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    return condition()
+
+
+@pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGTERM])
+def test_an_interrupted_grid_leaves_no_job_running(tmp_path, stop):
+    """Ctrl-C or SIGTERM to the runner alone: the jobs' processes, and the processes they started, are
+    gone; nothing is finished."""
+    job = (
+        "import subprocess, sys, time; "
+        "subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(121)']); time.sleep(120)"
+    )
     code = (
         "from pathlib import Path; from sb3_bdpi.experiments import grid; "
         "grid.run([grid.Job(f'sleep {i}', Path(__import__('sys').argv[1]) / str(i), "
-        "['-c', 'import time; time.sleep(120)']) for i in range(2)], parallel=2)"
+        f"['-c', {job!r}]) for i in range(2)], parallel=2)"
     )
     runner = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], stdout=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
-    sleepers: list[int] = []
-    while len(sleepers) < 2 and time.monotonic() < deadline:
-        time.sleep(0.2)
-        sleepers = [p for p in children(runner.pid) if "time.sleep(120)" in _cmdline(p)]
-    assert len(sleepers) == 2
-    runner.send_signal(signal.SIGINT)
-    assert runner.wait(30) != 0
-    time.sleep(0.5)
-    assert not [p for p in sleepers if "zombie" not in _state(p)]
+
+    def started() -> list[int]:
+        return [p for p in descendants(runner.pid) if "time.sleep(121)" in _cmdline(p)]
+
+    assert wait_until(lambda: len(started()) == 2 or runner.poll() is not None)
+    jobs = descendants(runner.pid)
+    assert len(started()) == 2, "the jobs' own children never started"
+    runner.send_signal(stop)
+    assert wait_until(lambda: runner.poll() is not None and not alive(jobs)), f"still running: {alive(jobs)}"
+    assert runner.returncode != 0
     assert not list(tmp_path.glob("*/finished.json"))

@@ -17,7 +17,6 @@ with it; Dask runs the job again on another worker.
 
 from __future__ import annotations
 
-import ctypes
 import hashlib
 import json
 import os
@@ -89,7 +88,9 @@ def execute(job: Job, stop: Callable[[], bool] | None = None) -> float:
     command = [sys.executable, *job.args]
     start = time.perf_counter()
     with open(job.log, "w") as log:
-        process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, preexec_fn=_die_with_parent)
+        # A session of its own: the job and whatever it starts are one process group, stopped as one
+        supervised = [sys.executable, "-m", "sb3_bdpi.experiments.supervise", str(os.getpid()), *command]
+        process = subprocess.Popen(supervised, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
         try:
             while True:
                 try:
@@ -97,13 +98,11 @@ def execute(job: Job, stop: Callable[[], bool] | None = None) -> float:
                     break
                 except subprocess.TimeoutExpired:
                     if stop is not None and stop():
-                        process.kill()
-                        process.wait()
+                        _stop_group(process)
                         raise JobFailed(f"{job.name}: cancelled") from None
         finally:
-            if process.poll() is None:  # interrupted here: leave no orphan behind
-                process.kill()
-                process.wait()
+            if process.poll() is None:  # interrupted here: leave nothing behind
+                _stop_group(process)
     if returncode != 0:
         raise JobFailed(f"{job.name}: exit status {returncode}; see {job.log}")
     wall = time.perf_counter() - start
@@ -114,23 +113,13 @@ def execute(job: Job, stop: Callable[[], bool] | None = None) -> float:
     return wall
 
 
-def _load_prctl() -> Callable[[], None] | None:
-    """A function that makes the calling (child) process die with its parent, on Linux."""
-    if not sys.platform.startswith("linux"):
-        return None
+def _stop_group(process: subprocess.Popen) -> None:
+    """Kill a job's whole process group (the job and the processes it started), then reap it."""
     try:
-        prctl = ctypes.CDLL(None, use_errno=True).prctl  # resolved here, not in the forked child
-    except (OSError, AttributeError):
-        return None
-    pr_set_pdeathsig = 1
-
-    def die_with_parent() -> None:
-        prctl(pr_set_pdeathsig, signal.SIGKILL)
-
-    return die_with_parent
-
-
-_die_with_parent = _load_prctl()
+        os.killpg(process.pid, signal.SIGKILL)
+    except ProcessLookupError:  # already gone
+        pass
+    process.wait()
 
 
 # --------------------------------------------------------------------------------------------

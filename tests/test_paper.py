@@ -38,6 +38,14 @@ def test_quick_profile_runs_all_five_settings_and_resumes(tmp_path):
     )
     assert again.stdout.count("(finished)") == 5  # resumable: nothing is run twice
     assert "no run left for this invocation" in report_md.read_text()
+
+    # another budget in the same folder: the finished runs are not passed off as this command's
+    other = subprocess.run(
+        [*command, "--steps", "200", "--source-steps", "200"], cwd=tmp_path, capture_output=True, text=True
+    )
+    assert other.returncode != 0 and "running" not in other.stdout
+    assert "5 finished runs were made differently" in other.stderr and "--rerun" in other.stderr
+    assert "arguments: 300 -> 200" in other.stderr
     assert "![training and deployment returns](results.png)" in report_md.read_text()
     assert (report_md.parent / "results.png").stat().st_size > 10_000  # the figure travels with the report
 
@@ -56,7 +64,7 @@ def test_runs_start_when_what_they_need_has_finished(tmp_path):
             events.append(("start", job.name))
         time.sleep(0.05 if job.name != "proximity seed 1" else 0.3)  # seed 1's source is slow
         job.folder.mkdir(parents=True, exist_ok=True)
-        (job.folder / "finished.json").write_text("{}")
+        grid.finish(job, 0.0)
         with lock:
             events.append(("end", job.name))
         return 0.0
@@ -82,6 +90,58 @@ def test_runs_start_when_what_they_need_has_finished(tmp_path):
     events.clear()
     grid.run(list(jobs.values()), parallel=2, execute=fake_execute)
     assert events == []
+
+
+def test_finished_runs_are_reused_only_when_made_the_same_way(tmp_path):
+    """A finished run counts for a grid only if its recorded arguments, package versions and code
+    match; otherwise the grid names it (and what differs) or, asked to, runs it again, with the
+    runs that need it."""
+    import json
+
+    from sb3_bdpi.experiments import grid
+
+    ran = []
+
+    def fake_execute(job, stop):
+        ran.append(job.name)
+        job.folder.mkdir(parents=True, exist_ok=True)
+        grid.finish(job, 0.0)
+        return 0.0
+
+    def jobs(source_args, camera_args):
+        source = grid.Job("source", tmp_path / "source", source_args)
+        return [
+            source,
+            grid.Job("camera", tmp_path / "camera", camera_args, needs=(source,)),
+            grid.Job("other", tmp_path / "other", ["-c", "0"]),
+        ]
+
+    grid.run(jobs(["-c", "1"], ["-c", "2"]), execute=fake_execute)
+    assert ran == ["source", "camera", "other"]
+    ran.clear()
+    grid.run(jobs(["-c", "1"], ["-c", "2"]), execute=fake_execute)
+    assert ran == []  # the same recipe: reused
+
+    with pytest.raises(grid.ChangedRuns) as refused:
+        grid.run(jobs(["-c", "1", "--steps", "9"], ["-c", "2"]), execute=fake_execute)
+    message = str(refused.value)
+    assert "source" in message and "(none) -> --steps 9" in message
+    assert "camera" in message and "it needs source, which runs again" in message
+    assert "  other (" not in message and ran == []
+
+    grid.run(jobs(["-c", "1", "--steps", "9"], ["-c", "2"]), execute=fake_execute, rerun_changed=True)
+    assert ran == ["source", "camera"]
+
+    record = tmp_path / "other" / "finished.json"  # made by another version of a package
+    changed = json.loads(record.read_text())
+    changed["versions"]["stable-baselines3"] = "0.0.1"
+    record.write_text(json.dumps(changed))
+    with pytest.raises(grid.ChangedRuns, match=r"stable-baselines3 0\.0\.1 -> "):
+        grid.run(jobs(["-c", "1", "--steps", "9"], ["-c", "2"]), execute=fake_execute)
+    changed["code"] = "0" * 16
+    record.write_text(json.dumps({k: v for k, v in changed.items() if k != "args"}))
+    with pytest.raises(grid.ChangedRuns, match="without its recipe"):
+        grid.run(jobs(["-c", "1", "--steps", "9"], ["-c", "2"]), execute=fake_execute)
 
 
 def _params(command: list[str]) -> dict[str, str]:

@@ -4,8 +4,10 @@ A :class:`Job` is one command (``python -m sb3_bdpi.train ...``) with its own fo
 it leaves ``train.log`` (its output) and, once it has succeeded, ``finished.json`` (the command
 and its wall time). :func:`run` runs the unfinished jobs of a grid, each as soon as the jobs it
 needs have finished, and prints what is queued, running, done, failed or skipped, with the log
-of each. A finished job is never run again, so a grid that was interrupted, or whose cluster was
-restarted, resumes where it stopped; a job found unfinished starts again from scratch.
+of each. A finished job is not run again if it was made the same way (:func:`recipe`: its
+arguments, the package versions and the training code), so a grid that was interrupted, or whose
+cluster was restarted, resumes where it stopped; a job found unfinished starts again from
+scratch, and a finished one made differently is named (or, asked to, run again).
 
 Without a cluster address the jobs run here, ``parallel`` at a time. With one, they are
 submitted to the Dask scheduler at that address (``tcp://host:8786``, or the path of a
@@ -106,11 +108,92 @@ def execute(job: Job, stop: Callable[[], bool] | None = None) -> float:
     if returncode != 0:
         raise JobFailed(f"{job.name}: exit status {returncode}; see {job.log}")
     wall = time.perf_counter() - start
-    record = {"command": command, "wall_s": wall, "host": socket.gethostname()}
+    finish(job, wall)
+    return wall
+
+
+def finish(job: Job, wall_s: float) -> None:
+    """Mark ``job`` finished: ``finished.json`` with its recipe (what a rerun must match to reuse it)."""
+    record = {"command": [sys.executable, *job.args], "wall_s": wall_s, "host": socket.gethostname(), **recipe(job)}
     partial = job.folder / "finished.json.tmp"
     partial.write_text(json.dumps(record, indent=1))
     partial.replace(job.folder / "finished.json")  # atomic: a job is finished or not
-    return wall
+
+
+# --------------------------------------------------------------------------------------------
+# What a finished job was made with: reused only by a job made the same way
+# --------------------------------------------------------------------------------------------
+VERSIONED = ("sb3-bdpi", "stable-baselines3", "rl-zoo3", "gymnasium", "pybullet", "torch")
+CODE_PACKAGES = ("sb3_bdpi", "epuck_gym")  # their .py, .cpp and .yml files: the training code
+
+
+def recipe(job: Job) -> dict[str, Any]:
+    """What counts for reusing a finished job: its arguments (the command after the interpreter),
+    the versions of the packages it trains with, and a fingerprint of the training code (a change
+    to any source file of ``sb3_bdpi`` or ``epuck_gym``, hyperparameter files included)."""
+    return {"args": list(job.args), "versions": _versions(), "code": _code_fingerprint()}
+
+
+def differences(job: Job) -> list[str]:
+    """How the finished ``job``'s record differs from what it would be made with now (empty: reusable)."""
+    try:
+        record = json.loads((job.folder / "finished.json").read_text())
+    except (OSError, ValueError):
+        return ["its finished.json cannot be read"]
+    if "args" not in record:
+        return ["it was recorded without its recipe (by an older sb3-bdpi)"]
+    now, found = recipe(job), []
+    if record["args"] != now["args"]:
+        found.append(f"arguments: {_argument_change(record['args'], now['args'])}")
+    for package in VERSIONED:
+        before, after = record.get("versions", {}).get(package), now["versions"][package]
+        if before != after:
+            found.append(f"{package} {before} -> {after}")
+    if record.get("code") != now["code"]:
+        found.append("the training code (sb3_bdpi or epuck_gym sources) changed")
+    return found
+
+
+def _argument_change(before: list[str], after: list[str]) -> str:
+    removed = [a for a in before if a not in after]
+    added = [a for a in after if a not in before]
+    return f"{' '.join(removed) or '(none)'} -> {' '.join(added) or '(none)'}" if removed or added else "reordered"
+
+
+def _versions() -> dict[str, str | None]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    found: dict[str, str | None] = {}
+    for package in VERSIONED:
+        try:
+            found[package] = version(package)
+        except PackageNotFoundError:
+            found[package] = None
+    return found
+
+
+_fingerprint: str | None = None
+
+
+def _code_fingerprint() -> str:
+    global _fingerprint
+    if _fingerprint is None:
+        import importlib.util
+
+        digest = hashlib.sha256()
+        for package in CODE_PACKAGES:
+            spec = importlib.util.find_spec(package)
+            for location in (spec.submodule_search_locations or []) if spec else []:
+                root = Path(location)
+                for path in sorted(p for p in root.rglob("*") if p.suffix in (".py", ".cpp", ".yml")):
+                    digest.update(f"{package}/{path.relative_to(root).as_posix()}\0".encode())
+                    digest.update(path.read_bytes())
+        _fingerprint = digest.hexdigest()[:16]
+    return _fingerprint
+
+
+class ChangedRuns(RuntimeError):
+    """Finished jobs whose recipe differs from the grid's: reusing them would mix two experiments."""
 
 
 def _stop_group(process: subprocess.Popen) -> None:
@@ -154,8 +237,14 @@ def run(
     cluster: str | None = None,
     shared: Path | list[Path] | None = None,
     execute: Callable[[Job, Callable[[], bool]], float] = execute,
+    rerun_changed: bool = False,
 ) -> list[Job]:
     """Run the unfinished jobs, here (``parallel`` at a time) or on the Dask cluster at ``cluster``.
+
+    A finished job is reused only if its recorded recipe (:func:`recipe`: arguments, package
+    versions, training code) is what it would be made with now, and the jobs it needs are reused
+    too. Otherwise :class:`ChangedRuns` names them and what differs, unless ``rerun_changed``,
+    which runs them again.
 
     :param shared: with a cluster, the folders that every worker must see at the same path
         (default: the jobs' common parent folder)
@@ -163,6 +252,7 @@ def run(
         (tests replace it)
     :return: the jobs that failed or could not run because a job they need failed
     """
+    _check_finished(jobs, rerun_changed)
     progress = Progress(jobs)
     for job in jobs:
         if job.finished:
@@ -177,6 +267,28 @@ def run(
         folders = [shared] if isinstance(shared, Path) else list(shared or [_common_parent(jobs)])
         _run_on_cluster(pending, cluster, folders, progress)
     return progress.failed
+
+
+def _check_finished(jobs: list[Job], rerun_changed: bool) -> None:
+    """Find finished jobs that cannot be reused; rerun them (``rerun_changed``) or raise :class:`ChangedRuns`."""
+    stale: dict[Job, list[str]] = {}
+    for job in _in_dependency_order(jobs):
+        if not job.finished:
+            continue
+        found = differences(job)
+        found += [f"it needs {need.name}, which runs again" for need in job.needs if need in stale or not need.finished]
+        if found:
+            stale[job] = found
+    if not stale:
+        return
+    if not rerun_changed:
+        lines = "\n".join(f"  {job.name} ({job.folder}): {'; '.join(found)}" for job, found in stale.items())
+        raise ChangedRuns(
+            f"{len(stale)} finished runs were made differently from what this command would make:\n{lines}\n"
+            "Rerun them with --rerun (their folders are replaced), or give another --out to keep them."
+        )
+    for job in stale:
+        (job.folder / "finished.json").unlink()
 
 
 def _run_here(

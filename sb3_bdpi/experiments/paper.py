@@ -249,6 +249,12 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--quick", action="store_true", help="tiny budgets and settings, one seed: for CI")
     parser.add_argument("--results-md", type=Path, default=None, help="where to write the report (default OUT)")
+    parser.add_argument(
+        "--rerun",
+        action="store_true",
+        help="run again the finished runs of OUT that were made differently (other arguments, package "
+        "versions or training code); by default the command names them and stops",
+    )
     args = parser.parse_args(argv)
     if args.quick:
         args.seeds, args.eval_freq, args.eval_episodes = 1, 150, 1
@@ -276,9 +282,13 @@ def main(argv: list[str] | None = None) -> None:
             command = zoo_command(run, steps, args.eval_freq, args.eval_episodes, args.quick)
             jobs[id(run)] = job(run, command, jobs)
             runs.append(run)
-    anything_to_run = not all(run.finished for run in runs)
+    anything_to_run = args.rerun or not all(run.finished for run in runs)
     try:
-        failed = grid.run(list(jobs.values()), parallel=args.jobs, cluster=args.cluster, shared=args.out)
+        failed = grid.run(
+            list(jobs.values()), parallel=args.jobs, cluster=args.cluster, shared=args.out, rerun_changed=args.rerun
+        )
+    except grid.ChangedRuns as error:
+        sys.exit(str(error))
     except KeyboardInterrupt:
         sys.exit("interrupted: the runs started are stopped; run the same command again to resume")
     if failed:

@@ -1,6 +1,7 @@
 """The imitation ceiling: BDPI's camera actor trained by supervised learning to match the advisor.
 
 Usage: python benchmarks/imitation_ceiling.py --out imitation.zip [--steps 15000] [--epochs 10] [--seed 0]
+                                          [--random-share 0.1]
 then:  python benchmarks/deployed_actions.py imitation.zip
 
 What transfer could give at best if the camera actor only copied its advisor: the frames an
@@ -38,10 +39,49 @@ POLICY_KWARGS = dict(net_arch=[100], features_extractor_class=RobotCameraCNN)
 FORWARD = ACTION_NAMES.index("accelerate both")
 
 
-def advised_frames(steps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+def advised_frames(steps: int, seed: int, random_share: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Camera frames of controller-driven episodes and the controller's probabilities there."""
-    frames, proximity = controller_states("EpuckCamera-v0", steps, seed)
+    frames, proximity = controller_states("EpuckCamera-v0", steps, seed, random_share=random_share)
     return frames, epuck_gym.BraitenbergController()(proximity)
+
+
+def camera_actor(seed: int) -> BDPI:
+    """A BDPI camera model of the RL runs' shape, whose actor imitation trains."""
+    return BDPI("CnnPolicy", gym.make("EpuckCamera-v0"), policy_kwargs=POLICY_KWARGS, seed=seed, device="cpu")
+
+
+def fit_to_advice(
+    model: BDPI,
+    frames: np.ndarray,
+    advice: np.ndarray,
+    epochs: int,
+    batch_size: int = 256,
+    learning_rate: float = 1e-3,
+    seed: int = 0,
+    held_out: float = 0.2,
+    optimizer: th.optim.Optimizer | None = None,
+) -> th.optim.Optimizer:
+    """Cross-entropy of the actor to the advice on the first ``1 - held_out`` of the frames; prints
+    each epoch's held-out accuracy (the advice's most likely action). Returns the optimizer, to go on."""
+    policy = model.policy
+    split = int((1.0 - held_out) * len(frames))
+    obs = th.as_tensor(frames).permute(0, 3, 1, 2)  # HWC frames, as SB3's VecTransposeImage gives them
+    target = th.as_tensor(advice)
+    optimizer = optimizer or th.optim.Adam(policy.actor.parameters(), lr=learning_rate)
+    generator = th.Generator().manual_seed(seed)
+    for epoch in range(epochs):
+        for batch in th.randperm(split, generator=generator).split(batch_size):
+            pi = policy.action_probabilities(obs[batch])
+            loss = -(target[batch] * pi.clamp_min(1e-8).log()).sum(dim=1).mean()
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+        if split < len(frames):
+            with th.no_grad():
+                greedy = policy.action_probabilities(obs[split:]).argmax(dim=1)
+            accuracy = float((greedy == target[split:].argmax(dim=1)).float().mean())
+            print(f"epoch {epoch + 1}: loss {loss.item():.3f}, held-out accuracy {accuracy:.3f}", flush=True)
+    return optimizer
 
 
 def main() -> None:
@@ -51,32 +91,19 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=10)
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--learning-rate", type=float, default=1e-3)
+    parser.add_argument(
+        "--random-share", type=float, default=0.0, help="share of uniformly random actions while the controller drives"
+    )
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     t0 = time.perf_counter()
-    frames, advice = advised_frames(args.steps, args.seed)
+    frames, advice = advised_frames(args.steps, args.seed, args.random_share)
     print(f"{len(frames)} advised frames in {time.perf_counter() - t0:.0f} s", flush=True)
-
-    model = BDPI("CnnPolicy", gym.make("EpuckCamera-v0"), policy_kwargs=POLICY_KWARGS, seed=args.seed, device="cpu")
-    policy = model.policy
-    split = int(0.8 * len(frames))
-    obs = th.as_tensor(frames).permute(0, 3, 1, 2)  # HWC frames, as SB3's VecTransposeImage gives them
-    target = th.as_tensor(advice)
-    optimizer = th.optim.Adam(policy.actor.parameters(), lr=args.learning_rate)
-    generator = th.Generator().manual_seed(args.seed)
+    model = camera_actor(args.seed)
     t0 = time.perf_counter()
-    for epoch in range(args.epochs):
-        for batch in th.randperm(split, generator=generator).split(args.batch_size):
-            pi = policy.action_probabilities(obs[batch])
-            loss = -(target[batch] * pi.clamp_min(1e-8).log()).sum(dim=1).mean()
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-        with th.no_grad():
-            greedy = policy.action_probabilities(obs[split:]).argmax(dim=1)
-        accuracy = float((greedy == target[split:].argmax(dim=1)).float().mean())
-        print(f"epoch {epoch + 1}: loss {loss.item():.3f}, held-out accuracy {accuracy:.3f}", flush=True)
-    forward = float((target[split:].argmax(dim=1) == FORWARD).float().mean())
+    fit_to_advice(model, frames, advice, args.epochs, args.batch_size, args.learning_rate, args.seed)
+    split = int(0.8 * len(frames))
+    forward = float((advice[split:].argmax(axis=1) == FORWARD).mean())
     print(f"trained in {time.perf_counter() - t0:.0f} s; 'always accelerate both' held-out accuracy {forward:.3f}")
     model.save(args.out)
     print(f"saved {args.out}")

@@ -1,4 +1,4 @@
-"""The scripts that measure deployment (benchmarks/deployed_actions.py, imitation_ceiling.py)."""
+"""The scripts that measure deployment (benchmarks/deployed_actions.py, imitation_ceiling.py, dagger.py)."""
 
 import csv
 import subprocess
@@ -61,6 +61,15 @@ def test_imitation_ceiling_saves_a_deployable_bdpi(tmp_path):
     out = tmp_path / "imitation.zip"
     stdout = run("imitation_ceiling.py", "--out", str(out), "--steps", "200", "--epochs", "1")
     assert "held-out accuracy" in stdout
+    model = BDPI.load(out)
+    frame = gym.make("EpuckCamera-v0").reset(seed=0)[0]
+    assert model.action_space.contains(int(model.predict(frame, deterministic=True)[0]))
+
+
+def test_dagger_labels_the_students_own_frames_and_saves_a_deployable_bdpi(tmp_path):
+    out = tmp_path / "dagger.zip"
+    stdout = run("dagger.py", "--out", str(out), "--steps", "200", "--rounds", "2", "--epochs", "1")
+    assert "round 2/2: 200 labelled frames" in stdout and "DAgger: 200 env steps" in stdout
     model = BDPI.load(out)
     frame = gym.make("EpuckCamera-v0").reset(seed=0)[0]
     assert model.action_space.contains(int(model.predict(frame, deterministic=True)[0]))

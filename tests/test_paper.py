@@ -144,6 +144,16 @@ def test_finished_runs_are_reused_only_when_made_the_same_way(tmp_path):
         grid.run(jobs(["-c", "1", "--steps", "9"], ["-c", "2"]), execute=fake_execute)
 
 
+def test_a_subset_of_settings_brings_the_source_it_needs():
+    from sb3_bdpi.experiments import paper
+
+    assert [s.name for s in paper.chosen_settings("camera_both")] == ["proximity", "camera_both"]
+    assert [s.name for s in paper.chosen_settings("camera, proximity")] == ["proximity", "camera"]
+    assert [s.name for s in paper.chosen_settings("camera")] == ["camera"]
+    with pytest.raises(ValueError, match="unknown.*camera_bothh.*choose from proximity, camera"):
+        paper.chosen_settings("camera_bothh")
+
+
 def _params(command: list[str]) -> dict[str, str]:
     """The zoo command's -params, as {key: value}."""
     given = command[command.index("-params") + 1 :] if "-params" in command else []

@@ -2,6 +2,7 @@
 
     python -m sb3_bdpi.experiments.paper --seeds 3 --out results/paper     # the full run
     python -m sb3_bdpi.experiments.paper --quick --out results/quick       # minutes
+    python -m sb3_bdpi.experiments.paper --settings camera_both --out results/both  # one setting and its source
     python -m sb3_bdpi.experiments.paper --seeds 10 --out /shared/paper --cluster tcp://scheduler:8786
 
 Settings (Plisnier et al. 2019, "Results"): (i) proximity, no transfer, whose model (the
@@ -218,6 +219,20 @@ def zoo_command(run: Run, steps: int, eval_freq: int, eval_episodes: int, quick:
     return command + ["-params", *params] if params else command
 
 
+def chosen_settings(names: str) -> list[Setting]:
+    """The settings named (comma-separated), in the experiment's order, with the source where an
+    advised camera setting needs it."""
+    wanted = {name.strip() for name in names.split(",") if name.strip()}
+    unknown = wanted - {s.name for s in SETTINGS}
+    if unknown or not wanted:
+        raise ValueError(
+            f"--settings: unknown {sorted(unknown) or 'none given'}; choose from {', '.join(s.name for s in SETTINGS)}"
+        )
+    if any(s.advised for s in SETTINGS if s.name in wanted):
+        wanted.add(SETTINGS[0].name)
+    return [s for s in SETTINGS if s.name in wanted]
+
+
 def job(run: Run, command: list[str], jobs: dict[int, grid.Job]) -> grid.Job:
     """The grid job of a run (``jobs`` holds those of the runs it needs, by ``id``)."""
     name = f"{run.setting.name} seed {run.seed}"
@@ -247,6 +262,12 @@ def main(argv: list[str] | None = None) -> None:
         help="run on the Dask cluster whose scheduler is at ADDRESS (tcp://host:8786, or a scheduler file); "
         "OUT must be on a filesystem that the workers share at the same path",
     )
+    parser.add_argument(
+        "--settings",
+        default=",".join(s.name for s in SETTINGS),
+        help="comma-separated settings to run (default: all five); an advised camera setting brings its "
+        "source, proximity",
+    )
     parser.add_argument("--quick", action="store_true", help="tiny budgets and settings, one seed: for CI")
     parser.add_argument("--results-md", type=Path, default=None, help="where to write the report (default OUT)")
     parser.add_argument(
@@ -264,6 +285,10 @@ def main(argv: list[str] | None = None) -> None:
     args.source_steps = source_steps if args.source_steps is None else args.source_steps
     if args.seeds < 1 or args.jobs < 1 or args.steps < 1 or args.source_steps < 1:
         parser.error("--seeds, --jobs, --steps and --source-steps must be >= 1")
+    try:
+        chosen = chosen_settings(args.settings)
+    except ValueError as error:
+        parser.error(str(error))
 
     from sb3_bdpi.experiments import report  # matplotlib is only needed here
 
@@ -271,7 +296,7 @@ def main(argv: list[str] | None = None) -> None:
     args.out = args.out.absolute()  # the same path on every worker of a cluster
     runs, jobs = [], {}
     sources = {seed: Run(SETTINGS[0], seed, args.out, profile=profile) for seed in range(args.seeds)}
-    for setting in SETTINGS:  # the sources first, then the camera runs
+    for setting in chosen:  # the sources first, then the camera runs
         steps = args.source_steps if setting.env == PROXIMITY else args.steps
         for seed in range(args.seeds):
             if setting is SETTINGS[0]:

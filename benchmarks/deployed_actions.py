@@ -32,7 +32,9 @@ import csv
 import functools
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch as th
 
@@ -44,6 +46,7 @@ from sb3_bdpi import BDPI
 FORWARD = ACTION_NAMES.index("accelerate both")
 RANDOM_SHARE = 0.1
 N_RAYS = 8  # the e-puck's proximity sensors
+RGB = 3
 
 
 def env_kwargs(model: BDPI) -> tuple[str, dict]:
@@ -51,9 +54,56 @@ def env_kwargs(model: BDPI) -> tuple[str, dict]:
     shape = model.observation_space.shape
     if len(shape) != 3:  # proximity; 2 more numbers when trained with observe_wheel_speeds
         return "EpuckProximity-v0", {"observe_wheel_speeds": True} if shape[0] > N_RAYS else {}
-    channels_first = shape[0] in (1, 3)
-    height, width = shape[1:] if channels_first else shape[:2]
+    height, width = shape[1:] if channels_first(shape) else shape[:2]
     return "EpuckCamera-v0", {"camera_width": int(width), "camera_height": int(height)}
+
+
+def channels_first(shape: tuple[int, ...]) -> bool:
+    return shape[0] < shape[-1]  # (C, H, W) as SB3 saves it, C = 3 frames' worth or a stack of them
+
+
+def stacked_frames(model: BDPI) -> int:
+    """How many camera frames a model observes at once (the zoo's ``frame_stack``; 1 without)."""
+    shape = model.observation_space.shape
+    if len(shape) != 3:
+        return 1
+    channels = shape[0] if channels_first(shape) else shape[-1]
+    return max(channels // RGB, 1)
+
+
+class StackedFrames(gym.Wrapper):
+    """The last ``n`` frames of an env, stacked on the channel axis as SB3's ``VecFrameStack`` stacks
+    them (oldest first, zeros before the episode's first frame), for a model trained with the zoo's
+    ``frame_stack``."""
+
+    def __init__(self, env: gym.Env, n: int) -> None:
+        super().__init__(env)
+        low, high = env.observation_space.low, env.observation_space.high
+        self.observation_space = gym.spaces.Box(
+            np.repeat(low, n, axis=-1), np.repeat(high, n, axis=-1), dtype=env.observation_space.dtype
+        )
+        self.stack = np.zeros(self.observation_space.shape, dtype=env.observation_space.dtype)
+        self.channels = env.observation_space.shape[-1]
+
+    def _push(self, frame: np.ndarray) -> np.ndarray:
+        self.stack = np.roll(self.stack, -self.channels, axis=-1)
+        self.stack[..., -self.channels :] = frame
+        return self.stack.copy()
+
+    def reset(self, **kwargs: Any) -> tuple[np.ndarray, dict]:
+        frame, info = self.env.reset(**kwargs)
+        self.stack[...] = 0
+        return self._push(frame), info
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
+        frame, reward, terminated, truncated, info = self.env.step(action)
+        return self._push(frame), float(reward), terminated, truncated, info
+
+
+def stack_probe_frames(frames: np.ndarray, n: int) -> np.ndarray:
+    """Probe frames (consecutive, HWC) as an n-frame model sees them: each with its n - 1 predecessors."""
+    padded = np.concatenate([np.zeros((n - 1, *frames.shape[1:]), frames.dtype), frames])
+    return np.concatenate([padded[k : k + len(frames)] for k in range(n)], axis=-1)
 
 
 @functools.cache
@@ -134,6 +184,7 @@ def main() -> None:
         controller_actions = controller(proximity).argmax(axis=1)
         where = f"{env_id} {kwargs.get('camera_width', '')}x{kwargs.get('camera_height', '')}".rstrip(" x")
         where += " + wheel speeds" if kwargs.get("observe_wheel_speeds") else ""
+        where += f", {stacked_frames(model)} frames stacked" if stacked_frames(model) > 1 else ""
         if key not in baselines_done:
             baselines_done.add(key)
             for name, policy in baselines(controller, args.seed):
@@ -143,11 +194,15 @@ def main() -> None:
         def deployed(o: np.ndarray, i: dict, model: BDPI = model) -> int:
             return int(model.predict(o, deterministic=True)[0])
 
-        returns = evaluate_fixed_poses(env_id, deployed, args.poses, args.pose_seed, **kwargs).returns
-        actions, _ = model.predict(obs, deterministic=True)
+        n_stack = stacked_frames(model)
+        env = StackedFrames(gym.make(env_id, **kwargs), n_stack) if n_stack > 1 else gym.make(env_id, **kwargs)
+        returns = evaluate_fixed_poses(env, deployed, args.poses, args.pose_seed).returns
+        env.close()
+        seen = stack_probe_frames(obs, n_stack) if n_stack > 1 else obs
+        actions, _ = model.predict(seen, deterministic=True)
         row = {"model": label, "env": where} | return_columns(returns)
         row |= action_columns(np.asarray(actions), controller_actions)
-        rows.append(row | {"critics agree": critics_agreement(model, obs)})
+        rows.append(row | {"critics agree": critics_agreement(model, seen)})
         print(f"done: {label}", flush=True)
     columns = ["model", "env", "return", "min", *ACTION_NAMES, "turns or brakes", "agrees", "critics agree"]
     poses = f"{args.poses} fixed start poses (env seeds {args.pose_seed}..)"

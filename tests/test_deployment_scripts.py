@@ -73,3 +73,29 @@ def test_dagger_labels_the_students_own_frames_and_saves_a_deployable_bdpi(tmp_p
     model = BDPI.load(out)
     frame = gym.make("EpuckCamera-v0").reset(seed=0)[0]
     assert model.action_space.contains(int(model.predict(frame, deterministic=True)[0]))
+
+
+def test_stacked_frames_match_the_zoos_frame_stack():
+    """A model trained with the zoo's frame_stack is deployed on the frames VecFrameStack gives it."""
+    import importlib.util
+
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack
+
+    spec = importlib.util.spec_from_file_location("deployed_actions", BENCHMARKS / "deployed_actions.py")
+    deployed_actions = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(deployed_actions)
+    ours = deployed_actions.StackedFrames(gym.make("EpuckCamera-v0"), 4)
+    zoo = VecFrameStack(DummyVecEnv([lambda: gym.make("EpuckCamera-v0")]), 4)
+    zoo.seed(5)
+    expected = zoo.reset()[0]
+    observed, _ = ours.reset(seed=5)
+    assert observed.shape == expected.shape == (48, 64, 12)
+    for action in [3, 3, 1, 4, 0, 2, 3, 3]:
+        np.testing.assert_array_equal(observed, expected)
+        expected = zoo.step(np.array([action]))[0][0]
+        observed = ours.step(action)[0]
+    np.testing.assert_array_equal(observed, expected)
+    probe = np.arange(5)[:, None, None, None] * np.ones((5, 2, 2, 3), np.uint8)
+    stacked = deployed_actions.stack_probe_frames(probe, 3)
+    assert stacked.shape == (5, 2, 2, 9) and stacked[0, 0, 0].tolist() == [0] * 9
+    assert stacked[4, 0, 0].tolist() == [2, 2, 2, 3, 3, 3, 4, 4, 4]

@@ -21,8 +21,10 @@ zoo's evaluation does. Each model gets, on the frame size it was trained on:
   critics' most common one, averaged over probe states (1 = the ensemble acts as one critic;
   how independent the critics stay, e.g. under ``critic_sampling="bootstrap"``).
 
-Baselines on the same poses, in the same run: the controller itself (sampled) and "always
-accelerate both". A trained proximity model is run on EpuckProximity-v0 from the same poses.
+Baselines on the same poses, in the same run: the controller itself (sampled, and greedy: its
+most likely action) and "always accelerate both". A model trained with the zoo's ``frame_stack``
+is deployed on the same stacked frames (:class:`StackedFrames`). A trained proximity model is
+run on EpuckProximity-v0 from the same poses.
 """
 
 from __future__ import annotations
@@ -141,6 +143,7 @@ def baselines(controller: epuck_gym.BraitenbergController, seed: int) -> list[tu
     rng = np.random.default_rng(seed)
     return [
         ("BraitenbergController (sampled)", lambda o, i: controller.predict(i["proximity"], rng)),
+        ("BraitenbergController (greedy)", lambda o, i: controller.predict(i["proximity"])),
         ("always accelerate both", lambda o, i: FORWARD),
     ]
 

@@ -20,12 +20,12 @@ from scipy import stats
 COLUMNS = ("return", "turns or brakes", "agrees", "critics agree")
 
 
-def interval(values: list[float]) -> str:
+def interval(values: list[float], digits: int = 2) -> str:
     x = np.asarray(values, dtype=float)
     if len(x) < 2:
-        return f"{x.mean():.2f}"
+        return f"{x.mean():.{digits}f}"
     half = stats.t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x))
-    return f"{x.mean():.2f} ± {half:.2f}"
+    return f"{x.mean():.{digits}f} ± {half:.{digits}f}"
 
 
 def main() -> None:
@@ -40,14 +40,32 @@ def main() -> None:
             groups.setdefault(match.group(1), []).append(row)
         else:
             baselines.append(row)
-    print("| policy, deployed alone | seeds | " + " | ".join(COLUMNS) + " |")
-    print("|---|---:|" + "---:|" * len(COLUMNS))
+    print("| policy, deployed alone | seeds | " + " | ".join(COLUMNS) + " | poses below 0 | per seed |")
+    print("|---|---:|" + "---:|" * len(COLUMNS) + "---:|---|")
     for name, rows in groups.items():
         cells = [interval([float(r[c]) for r in rows]) for c in COLUMNS]
-        print(f"| {name} | {len(rows)} | " + " | ".join(cells) + " |")
+        below, poses = below_zero(rows)
+        per_seed = ", ".join(f"{float(r['return']):.1f}" for r in rows)
+        print(f"| {name} | {len(rows)} | " + " | ".join(cells) + f" | {below} of {poses} | {per_seed} |")
     for row in baselines:
         cells = [f"{float(row[c]):.2f}" if row.get(c) else "–" for c in COLUMNS]
-        print(f"| {row['model']} | – | " + " | ".join(cells) + " |")
+        below, poses = below_zero([row])
+        print(f"| {row['model']} | – | " + " | ".join(cells) + f" | {below} of {poses} | |")
+    if groups:
+        print("\nPer pose (mean ± 95% interval over seeds; baselines as measured):\n")
+        n_poses = max(len(r.get("per pose", "").split()) for rows in groups.values() for r in rows)
+        print("| policy | " + " | ".join(f"pose {k}" for k in range(n_poses)) + " |")
+        print("|---|" + "---:|" * n_poses)
+        for name, rows in [*groups.items(), *((r["model"], [r]) for r in baselines)]:
+            returns = np.array([[float(x) for x in r["per pose"].split()] for r in rows if r.get("per pose")])
+            if returns.size:
+                print(f"| {name} | " + " | ".join(interval(list(column), digits=0) for column in returns.T) + " |")
+
+
+def below_zero(rows: list[dict]) -> tuple[int, int]:
+    """Poses (over all rows) whose return is below 0: the robot ended at a wall."""
+    returns = [float(x) for r in rows for x in (r.get("per pose") or "").split()]
+    return sum(x < 0 for x in returns), len(returns)
 
 
 if __name__ == "__main__":

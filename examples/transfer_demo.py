@@ -9,7 +9,8 @@ advisor (by default the scripted Braitenberg controller of ``epuck_gym``; or any
 trained on ``EpuckProximity-v0``) reads ``info["proximity"]``, the 8 proximity sensors the robot
 will not have once deployed. A second camera learner trains for the same steps without it.
 Both are then deployed alone (greedy ``predict``, no advisor) from the same fixed start poses,
-beside driving forward everywhere: the last lines say what transfer bought.
+beside their teacher (greedy, with its proximity sensors) and driving forward everywhere: the
+last lines say what transfer bought, and how far the student is from its teacher.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from epuck_gym import ACTION_NAMES, evaluate_fixed_poses  # registers the envs
+from sb3_bdpi.common.advisor import make_advisor
 
 FORWARD = ACTION_NAMES.index("accelerate both")
 
@@ -71,9 +73,11 @@ def main() -> None:
     without = train("without transfer", args.steps, args.seed, tb)
 
     deployed = BDPI.load(args.out)  # deployment needs only the saved camera policy: no advisor, no sensors
-    print(f"\ndeployed alone (greedy, no advisor) from {args.poses} fixed start poses:")
+    teacher = make_advisor(args.advisor)  # the teacher drives with its proximity sensors, greedy
+    print(f"\ndeployed alone (greedy, no advisor) from {args.poses} fixed start poses, beside the teacher:")
     for name, policy in (
         ("with transfer", lambda obs, info: deployed.predict(obs, deterministic=True)[0]),
+        ("teacher", lambda obs, info: int(np.argmax(teacher(info["proximity"][None])[0]))),
         ("without transfer", lambda obs, info: without.predict(obs, deterministic=True)[0]),
         ("always forward", lambda obs, info: FORWARD),
     ):

@@ -16,7 +16,7 @@ def test_demo_trains_both_and_compares_them_deployed(tmp_path):
     lines = result.stdout.splitlines()
     assert any("[with transfer]" in line and "300 steps" in line for line in lines)  # progress is shown
     assert any("[without transfer]" in line for line in lines)
-    last = lines[-4:]
-    for name in ("with transfer", "without transfer", "always forward"):
+    last = lines[-5:]
+    for name in ("with transfer", "teacher", "without transfer", "always forward"):
         assert any(line.strip().startswith(name) and "mean return" in line for line in last), result.stdout
     assert BDPI.load(out).has_advisor  # the saved policy knows its advisor, and deploys without it

@@ -8,6 +8,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack
 
 import epuck_gym  # noqa: F401  (registers the environments)
 from sb3_bdpi import BDPI
@@ -25,11 +26,14 @@ def test_deployed_actions_measures_a_model_beside_its_baselines(tmp_path):
     BDPI("CnnPolicy", env, n_critics=4, seed=0).save(tmp_path / "camera.zip")
     wheels = gym.make("EpuckProximity-v0", observe_wheel_speeds=True)
     BDPI("MlpPolicy", wheels, n_critics=2, seed=0).save(tmp_path / "wheels.zip")
+    stacked = VecFrameStack(DummyVecEnv([lambda: gym.make("EpuckCamera-v0", camera_width=16, camera_height=12)]), 4)
+    BDPI("CnnPolicy", stacked, n_critics=2, seed=0).save(tmp_path / "stacked.zip")
     out = tmp_path / "deployed.csv"
     run(
         "deployed_actions.py",
         f"untrained={tmp_path / 'camera.zip'}",
         f"wheels={tmp_path / 'wheels.zip'}",
+        f"stacked={tmp_path / 'stacked.zip'}",
         "--poses",
         "2",
         "--steps",
@@ -38,7 +42,9 @@ def test_deployed_actions_measures_a_model_beside_its_baselines(tmp_path):
         str(out),
     )
     rows = {row["model"]: row for row in csv.DictReader(out.open())}
-    assert set(rows) == {"BraitenbergController (sampled)", "always accelerate both", "untrained", "wheels"}
+    controller = {"BraitenbergController (sampled)", "BraitenbergController (greedy)"}
+    assert set(rows) == {*controller, "always accelerate both", "untrained", "wheels", "stacked"}
+    assert rows["stacked"]["env"] == "EpuckCamera-v0 16x12, 4 frames stacked"
     assert rows["wheels"]["env"] == "EpuckProximity-v0 + wheel speeds"  # run on the observation it was made for
     model = rows["untrained"]
     assert model["env"] == "EpuckCamera-v0 16x12"  # the frame size the model was made for
@@ -78,8 +84,6 @@ def test_dagger_labels_the_students_own_frames_and_saves_a_deployable_bdpi(tmp_p
 def test_stacked_frames_match_the_zoos_frame_stack():
     """A model trained with the zoo's frame_stack is deployed on the frames VecFrameStack gives it."""
     import importlib.util
-
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack
 
     spec = importlib.util.spec_from_file_location("deployed_actions", BENCHMARKS / "deployed_actions.py")
     deployed_actions = importlib.util.module_from_spec(spec)

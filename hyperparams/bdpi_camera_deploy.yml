@@ -3,7 +3,8 @@
 # sb3_bdpi.CAMERA_SETTINGS. Evidence: docs/results.md, "The camera policy deployed alone":
 # over 3 seeds, deployed alone (greedy, no advisor) on 10 fixed start poses it scores
 # 215.4 +- 30.5 and turns or brakes in 33% of probe states; the same settings without an
-# advisor 44.1 (always forward); the scripted controller 268.6; imitation of it 206.1.
+# advisor 44.1 (always forward); the scripted controller 268.6; imitation of it 206.1. Seeds 7,
+# 11 and 12 (issue #26): 220.1, 149.5, 47.8 (0, 1, 3 poses below 0): 177 over the six seeds.
 #   python -m sb3_bdpi.train --algo bdpi --env EpuckCamera-v0 --conf-file bdpi_camera_deploy
 #   python benchmarks/deployed_actions.py logs/bdpi/EpuckCamera-v0_1/EpuckCamera-v0.zip
 # Default advisor: the env package's scripted Braitenberg controller (276 deployed greedy on the

@@ -393,10 +393,7 @@ def test_paper_grid_on_a_cluster_survives_a_killed_worker(dask_cluster, tmp_path
     wall = time.perf_counter() - start
     assert killed_run is not None, output
     assert orphans, "the killed worker ran no zoo process"
-    time.sleep(1)
-    assert not [p for p in orphans if Path(f"/proc/{p}").exists() and "zombie" not in _state(p)], (
-        "the killed worker's zoo process outlived it"
-    )
+    assert wait_until(lambda: not alive(orphans)), "the killed worker's zoo process outlived it"
     assert re.search(rf"running\s+{killed_run}\s+on .*\(attempt 2\)", output), output
     assert len(re.findall(r"^done ", output, re.MULTILINE)) == 5, output
 

@@ -124,7 +124,9 @@ def finish(job: Job, wall_s: float) -> None:
 # What a finished job was made with: reused only by a job made the same way
 # --------------------------------------------------------------------------------------------
 VERSIONED = ("sb3-bdpi", "stable-baselines3", "rl-zoo3", "gymnasium", "pybullet", "torch")
-CODE_PACKAGES = ("sb3_bdpi", "epuck_gym")  # their .py, .cpp and .yml files: the training code
+# Their .py, .cpp and .yml files: the training code (the shipped hyperparameters are a package of
+# their own in an editable install, outside sb3_bdpi's folder)
+CODE_PACKAGES = ("sb3_bdpi", "sb3_bdpi.hyperparams", "epuck_gym")
 
 
 def recipe(job: Job) -> dict[str, Any]:

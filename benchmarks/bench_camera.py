@@ -6,7 +6,8 @@
 with the NatureCNN encoder (the paper's kind of network); with RobotCameraCNN (a small encoder
 for robot-camera frames), the critics' minibatches independent (the paper's); CnnPolicy's
 defaults (RobotCameraCNN, and the critics on bootstrap resamples of one shared minibatch:
-each distinct frame encoded once); with the parameter-free PooledImageExtractor (a 12x16 thumbnail of the 64x48
+each distinct frame encoded once); the same with one encoder for actor and critics
+(``share_features_extractor=True``); with the parameter-free PooledImageExtractor (a 12x16 thumbnail of the 64x48
 frame); and with a 16x12 camera whose pixels are the features (the experiment's CPU profile).
 The bare env step rate (64x48) is printed as the baseline, and each rate as a fraction of it.
 """
@@ -35,6 +36,7 @@ ENCODERS = {
     "NatureCNN": ((64, 48), dict(net_arch=[100], features_extractor_class=NatureCNN), INDEPENDENT),
     "RobotCameraCNN": ((64, 48), SMALL_CNN, INDEPENDENT),
     "CnnPolicy default (RobotCameraCNN, bootstrap)": ((64, 48), dict(net_arch=[100]), {}),
+    "CnnPolicy, one shared encoder": ((64, 48), dict(net_arch=[100], share_features_extractor=True), {}),
     "PooledImageExtractor 12x16": ((64, 48), dict(net_arch=[100], features_extractor_class=PooledImageExtractor), {}),
     "16x12 camera, flattened": ((16, 12), dict(net_arch=[100], features_extractor_class=FlattenExtractor), {}),
 }

@@ -187,3 +187,60 @@ def test_cnn_policy_defaults_to_the_small_encoder_and_one_shared_minibatch(tmp_p
     assert explicit.critic_sampling == "independent"
     nature = BDPI("CnnPolicy", env, **{**TINY, "policy_kwargs": dict(features_extractor_class=NatureCNN)})
     assert isinstance(nature.policy.critic.features_extractor, NatureCNN)
+
+
+SHARED = {**KWARGS, "policy_kwargs": {**KWARGS["policy_kwargs"], "share_features_extractor": True}}
+
+
+@pytest.mark.parametrize("shared, encodings", [(True, 2), (False, 4)])
+def test_encoder_runs_per_training_step(shared, encodings):
+    env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=1)
+    kwargs = {**(SHARED if shared else KWARGS), "critic_epochs": 1, "actor_epochs": 1}
+    model = BDPI("CnnPolicy", env, seed=0, **kwargs).learn(40)
+    policy = model.policy
+    assert (policy.critic.features_extractor is policy.actor.features_extractor) == shared
+    calls = []
+    for extractor in {policy.actor.features_extractor, policy.critic.features_extractor}:
+        extractor.register_forward_hook(lambda *_: calls.append(1))
+    model.train(gradient_steps=1, batch_size=8)
+    # shared: s once for the actor and the critics, s' once; else the critics' s, s', s again
+    # (after their fit) and the actor's s
+    assert len(calls) == encodings
+
+
+def test_shared_encoder_is_not_in_the_critics_optimizer():
+    env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=1)
+    policy = BDPI("CnnPolicy", env, seed=0, **SHARED).policy
+    encoder = {id(p) for p in policy.actor.features_extractor.parameters()}
+    critic_params = {id(p) for group in policy.critic_optimizer.param_groups for p in group["params"]}
+    actor_params = {id(p) for group in policy.actor_optimizer.param_groups for p in group["params"]}
+    assert critic_params and not encoder & critic_params and encoder <= actor_params
+
+
+def test_shared_encoder_is_trained_by_the_actor_only():
+    env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=1)
+    model = BDPI("CnnPolicy", env, seed=0, **SHARED).learn(40)
+    policy = model.policy
+    encoder = policy.actor.features_extractor
+    before = [p.detach().clone() for p in encoder.parameters()]
+    critics_before = [p.detach().clone() for p in policy.critic.q_a.parameters()]
+    for group in policy.actor_optimizer.param_groups:
+        group["lr"] = 0.0
+    model.actor_lr_schedule = lambda _: 0.0  # the actor does not move: neither may the encoder
+    model.train(gradient_steps=2, batch_size=8)
+    assert all(th.equal(b, a) for b, a in zip(before, encoder.parameters()))
+    assert any(not th.equal(b, a) for b, a in zip(critics_before, policy.critic.slots.parameters()))
+
+
+def test_shared_encoder_survives_save_and_load(tmp_path):
+    env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=3)
+    model = BDPI("CnnPolicy", env, seed=0, **SHARED).learn(40)
+    obs = np.stack([env.observation_space.sample() for _ in range(5)])
+    actions, _ = model.predict(obs, deterministic=True)
+    model.save(tmp_path / "shared.zip")
+    loaded = BDPI.load(tmp_path / "shared.zip")
+    assert loaded.policy.share_features_extractor
+    assert loaded.policy.critic.features_extractor is loaded.policy.actor.features_extractor
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], actions)
+    loaded.set_env(env)
+    loaded.learn(20, reset_num_timesteps=False)  # the restored optimizers still fit their parameters

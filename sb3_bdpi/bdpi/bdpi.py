@@ -426,6 +426,8 @@ class BDPI(OffPolicyAlgorithm):
             # the sampled batch (None: the batch holds the N_c minibatches in turn)
             batch, rows = self._sample_minibatches(batch_size)
             s, s_next = policy.preprocess(batch.observations), policy.preprocess(batch.next_observations)
+            # A shared extractor encodes s once for the step; only the actor's fit trains it
+            features_s = policy.encode_once(s)
             a, r, done = (
                 _per_critic(x, rows, self.n_critics) for x in (batch.actions.long(), batch.rewards, batch.dones)
             )
@@ -434,7 +436,7 @@ class BDPI(OffPolicyAlgorithm):
             for _ in range(self.n_critic_iterations):
                 critic.swap()
                 with th.set_grad_enabled(fits.critic_takes_forward):  # the fit's first forward too
-                    q_a = critic(policy.critic_features(s, True, rows))  # Q^A(s, .)
+                    q_a = critic(policy.critic_features(s, True, rows, features_s))  # Q^A(s, .)
                 with th.no_grad():
                     q_next = critic.forward_a_b(policy.critic_features(s_next, True, rows))  # Q^A(s', .), Q^B(s', .)
                     # done is 0 on time-limit truncation: those bootstrap
@@ -443,11 +445,11 @@ class BDPI(OffPolicyAlgorithm):
 
             # Actor (Eq. 4-5): CPI towards every critic's greedy action on its own minibatch
             with th.no_grad():
-                q_a = critic(policy.critic_features(s, True, rows))
+                q_a = critic(policy.critic_features(s, True, rows, features_s))
                 advice = _per_critic(batch.advice, rows, self.n_critics)  # pi_src of the replayed states (Eq. 5)
             groups = self.n_critics if self.actor_update == "sequential" else 1
             with th.set_grad_enabled(fits.actor_takes_forward and groups == 1):  # the joint fit's first forward too
-                pi = policy.action_probabilities(s, preprocessed=True)  # before the update: also the logs'
+                pi = policy.action_probabilities(s, preprocessed=True, features=features_s)  # before the update: also the logs'
             actor_loss = fits.fit_actor(s, q_a, advice, self.actor_lambda, tl, self.actor_epochs, groups, rows, pi)
 
         self._n_updates += gradient_steps

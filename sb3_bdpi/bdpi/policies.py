@@ -88,7 +88,8 @@ class CriticEnsemble(nn.Module):
     state) never move. Only Q^A is ever trained, so the
     parameters of the B slot receive no gradient and the optimizer leaves them untouched.
 
-    The features extractor is shared by all critics (for MLP inputs it has no parameters).
+    The features extractor is shared by all critics (for MLP inputs it has no parameters), and
+    with the actor under ``BDPIPolicy(share_features_extractor=True)``.
     """
 
     def __init__(
@@ -147,6 +148,11 @@ class BDPIPolicy(BasePolicy):
     :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer
         (``None``: ``dict(fused=True)`` for Adam and AdamW)
     :param n_critics: Number of critics N_c (set by the algorithm from its ``n_critics`` argument)
+    :param share_features_extractor: Whether the actor and the critics share one features
+        extractor. As in SB3's SAC and TD3, the actor's loss trains it and the critics read its
+        features without a gradient. A training step then encodes each batch once for all of
+        them, instead of once for the actor and once for the critics: on camera frames about a
+        third less work (docs/benchmarks.md, "One shared encoder").
     """
 
     action_space: spaces.Discrete
@@ -164,6 +170,7 @@ class BDPIPolicy(BasePolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         n_critics: int = 16,
+        share_features_extractor: bool = False,
     ) -> None:
         super().__init__(
             observation_space,
@@ -193,19 +200,22 @@ class BDPIPolicy(BasePolicy):
             self.optimizer_kwargs = dict(fused=True)
         self.activation_fn = activation_fn
         self.n_critics = n_critics
+        self.share_features_extractor = share_features_extractor
         self._build(lr_schedule)
 
     def _build(self, lr_schedule: Schedule) -> None:
         n_actions = int(self.action_space.n)
         self.actor = Actor(self.make_features_extractor(), n_actions, self.actor_arch, self.activation_fn)
-        self.critic = CriticEnsemble(
-            self.make_features_extractor(), self.n_critics, n_actions, self.critic_arch, self.activation_fn
-        )
+        critic_extractor = self.actor.features_extractor if self.share_features_extractor else self.make_features_extractor()
+        self.critic = CriticEnsemble(critic_extractor, self.n_critics, n_actions, self.critic_arch, self.activation_fn)
         # The algorithm updates both learning rates before every training step
         self.actor_optimizer = self.optimizer_class(self.actor.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
-        self.critic_optimizer = self.optimizer_class(
-            self.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
-        )
+        critic_parameters = [  # a shared extractor is the actor's to train
+            param
+            for name, param in self.critic.named_parameters()
+            if not (self.share_features_extractor and name.startswith("features_extractor."))
+        ]
+        self.critic_optimizer = self.optimizer_class(critic_parameters, lr=lr_schedule(1), **self.optimizer_kwargs)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -219,6 +229,7 @@ class BDPIPolicy(BasePolicy):
                 optimizer_class=self.optimizer_class,
                 optimizer_kwargs=self.optimizer_kwargs,
                 n_critics=self.n_critics,
+                share_features_extractor=self.share_features_extractor,
                 lr_schedule=self._dummy_schedule,
             )
         )
@@ -244,9 +255,14 @@ class BDPIPolicy(BasePolicy):
             return obs.to(th.float32).mul_(1.0 / 255.0)
         return preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
 
-    def action_probabilities(self, obs: PyTorchObs, preprocessed: bool = False) -> th.Tensor:
-        """pi(.|s) for a batch of observations: (n, |A|)."""
-        return self.actor(self.actor.features_extractor(obs if preprocessed else self.preprocess(obs)))
+    def action_probabilities(
+        self, obs: PyTorchObs, preprocessed: bool = False, features: th.Tensor | None = None
+    ) -> th.Tensor:
+        """pi(.|s) for a batch of observations: (n, |A|); ``features``: the actor's extractor's
+        output for ``obs``, when the caller has it (:meth:`encode_once`)."""
+        if features is None:
+            features = self.actor.features_extractor(obs if preprocessed else self.preprocess(obs))
+        return self.actor(features)
 
     def use_native_forward(self, enabled: bool) -> None:
         """Compute the networks' forwards (no gradient) with the C++ kernels where they apply."""
@@ -254,14 +270,31 @@ class BDPIPolicy(BasePolicy):
         for slot in self.critic.slots:
             slot.native = enabled
 
-    def critic_features(self, obs: PyTorchObs, preprocessed: bool = False, rows: th.Tensor | None = None) -> th.Tensor:
+    def critic_features(
+        self,
+        obs: PyTorchObs,
+        preprocessed: bool = False,
+        rows: th.Tensor | None = None,
+        features: th.Tensor | None = None,
+    ) -> th.Tensor:
         """Features of the critics' shared extractor, one batch per critic: (N_c, B, F).
 
         :param rows: each critic's minibatch as indices into ``obs``, (N_c, B), so that every
             distinct observation is encoded once; ``None``: ``obs`` holds the N_c batches in turn
+        :param features: the extractor's output for ``obs`` when the caller already has it
+            (a shared extractor: the actor's forward); the critics read it without its gradient
         """
-        features = self.critic.features_extractor(obs if preprocessed else self.preprocess(obs))
+        if features is None:
+            with th.set_grad_enabled(th.is_grad_enabled() and not self.share_features_extractor):
+                features = self.critic.features_extractor(obs if preprocessed else self.preprocess(obs))
+        elif self.share_features_extractor:
+            features = features.detach()
         return features[rows] if rows is not None else features.view(self.n_critics, -1, features.shape[-1])
+
+    def encode_once(self, obs: PyTorchObs) -> th.Tensor | None:
+        """The shared extractor's features of preprocessed ``obs``, with the actor's gradient, for
+        the actor and the critics of one training step; ``None`` when each has its own."""
+        return self.actor.features_extractor(obs) if self.share_features_extractor else None
 
     def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         return self._predict(obs, deterministic=deterministic)

@@ -28,12 +28,17 @@ def test_deployed_actions_measures_a_model_beside_its_baselines(tmp_path):
     BDPI("MlpPolicy", wheels, n_critics=2, seed=0).save(tmp_path / "wheels.zip")
     stacked = VecFrameStack(DummyVecEnv([lambda: gym.make("EpuckCamera-v0", camera_width=16, camera_height=12)]), 4)
     BDPI("CnnPolicy", stacked, n_critics=2, seed=0).save(tmp_path / "stacked.zip")
+    for name, kwargs in (("stacked proximity", {}), ("stacked wheels", {"observe_wheel_speeds": True})):
+        proximity = VecFrameStack(DummyVecEnv([lambda kwargs=kwargs: gym.make("EpuckProximity-v0", **kwargs)]), 4)
+        BDPI("MlpPolicy", proximity, n_critics=2, seed=0).save(tmp_path / f"{name}.zip")
     out = tmp_path / "deployed.csv"
     run(
         "deployed_actions.py",
         f"untrained={tmp_path / 'camera.zip'}",
         f"wheels={tmp_path / 'wheels.zip'}",
         f"stacked={tmp_path / 'stacked.zip'}",
+        f"stacked proximity={tmp_path / 'stacked proximity.zip'}",
+        f"stacked wheels={tmp_path / 'stacked wheels.zip'}",
         "--poses",
         "2",
         "--steps",
@@ -43,8 +48,11 @@ def test_deployed_actions_measures_a_model_beside_its_baselines(tmp_path):
     )
     rows = {row["model"]: row for row in csv.DictReader(out.open())}
     controller = {"BraitenbergController (sampled)", "BraitenbergController (greedy)"}
-    assert set(rows) == {*controller, "always accelerate both", "untrained", "wheels", "stacked"}
+    models = {"untrained", "wheels", "stacked", "stacked proximity", "stacked wheels"}
+    assert set(rows) == {*controller, "always accelerate both", *models}
     assert rows["stacked"]["env"] == "EpuckCamera-v0 16x12, 4 frames stacked"
+    assert rows["stacked proximity"]["env"] == "EpuckProximity-v0, 4 frames stacked"
+    assert rows["stacked wheels"]["env"] == "EpuckProximity-v0 + wheel speeds, 4 frames stacked"
     assert rows["wheels"]["env"] == "EpuckProximity-v0 + wheel speeds"  # run on the observation it was made for
     model = rows["untrained"]
     assert model["env"] == "EpuckCamera-v0 16x12"  # the frame size the model was made for

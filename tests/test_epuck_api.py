@@ -154,6 +154,7 @@ def test_numpy_integer_actions_accepted():
         ({"render_size": 0}, "render_size must be a positive integer"),
         ({"observe_wheel_speeds": "yes"}, "observe_wheel_speeds must be True or False"),
         ({"obs_mode": "camera", "observe_wheel_speeds": True}, "applies to obs_mode='proximity' only"),
+        ({"info_history": 0}, "info_history must be a positive integer"),
     ],
 )
 def test_bad_constructor_arguments(kwargs, message):
@@ -235,3 +236,43 @@ def test_wheel_speeds_in_info_and_optionally_observed():
     finally:
         env.close()
         plain.close()
+
+
+@pytest.mark.parametrize("key, wheels", [("proximity", False), ("proximity_and_wheels", True)])
+def test_info_history_is_what_a_frame_stacked_proximity_policy_sees(key, wheels):
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack
+
+    k = 3
+    camera = gym.make("EpuckCamera-v0", info_history=k)  # the camera learner's env, its advisor's input
+    stacked = VecFrameStack(DummyVecEnv([lambda: gym.make("EpuckProximity-v0", observe_wheel_speeds=wheels)]), k)
+    pose = {"pose": (0.0, -0.38, -1.2)}  # facing the wall: readings change from step to step
+    try:
+        _, info = camera.reset(seed=0, options=pose)
+        stacked.seed(0)
+        stacked.set_options(pose)
+        stacked_obs = stacked.reset()  # the stack of the env's first observation, zeros before it
+        actions = [3, 3, 3, 1, 1, 4, 0, 2, 3, 3]
+        histories = [info[f"{key}_history"]]
+        for action in actions:
+            histories.append(camera.step(action)[-1][f"{key}_history"])
+        frames = [stacked_obs[0]]
+        for action in actions:
+            frames.append(stacked.step([action])[0][0])
+        assert any(h.any() for h in histories)
+        for history, frame in zip(histories, frames):
+            np.testing.assert_array_equal(history, frame)
+        assert histories[1] is not histories[2]  # each step's info its own
+        _, info = camera.reset(seed=1)
+        assert not info[f"{key}_history"][: -len(info[key])].any()  # a new episode starts with zeros
+    finally:
+        camera.close()
+        stacked.close()
+
+
+def test_no_history_in_info_by_default():
+    env = gym.make("EpuckProximity-v0")
+    try:
+        _, info = env.reset(seed=0)
+        assert "proximity_history" not in info and "proximity_and_wheels_history" not in info
+    finally:
+        env.close()

@@ -246,6 +246,11 @@ class EpuckEnv(gym.Env):
         observation (shape ``(n_rays + 2,)``). The paper's robot observes its proximity sensors
         only; without its wheel speeds a memoryless policy cannot tell a robot pressed against a
         wall at top speed from one at rest there (docs/results.md, "The source").
+    :param info_history: with ``k > 1``, ``info`` also holds ``"proximity_history"`` and
+        ``"proximity_and_wheels_history"``: the last ``k`` of each, oldest first, zeros before
+        the episode's first step, as a policy trained on the proximity env with the zoo's
+        ``frame_stack: k`` (SB3's ``VecFrameStack``) sees them. A camera learner's advisor that
+        was trained so reads them through ``advisor_obs_key``.
     :param render_size: side of the square top-down render in pixels.
     :param robot: the robot (a :class:`BaseRobot`, or a class or factory that makes one);
         default: an :class:`~epuck_gym.envs.robot.Epuck` with the camera and ray arguments above.
@@ -268,6 +273,7 @@ class EpuckEnv(gym.Env):
         speed_increment: float | None = None,
         render_size: int = 256,
         observe_wheel_speeds: bool = False,
+        info_history: int = 1,
         *,
         robot: BaseRobot | Callable[[], BaseRobot] | None = None,
         room: BaseRoom | Callable[[], BaseRoom] | None = None,
@@ -291,6 +297,7 @@ class EpuckEnv(gym.Env):
                 "a camera learner's advisor can read info['proximity_and_wheels']"
             )
         self.observe_wheel_speeds = bool(observe_wheel_speeds)
+        self.info_history = positive_int("info_history", info_history)
         # The camera, ray and speed arguments configure the default robot and task (None: their defaults).
         robot_kwargs = _given(
             camera_width=camera_width, camera_height=camera_height, camera_fov=camera_fov, ray_length=ray_length
@@ -334,6 +341,8 @@ class EpuckEnv(gym.Env):
         self._last_pose = (0.0, 0.0, 0.0)
         self._last_fraction = np.ones(self.robot.n_rays)
         self._topdown_projection: tuple[float, ...] | None = None
+        # The last info_history readings of each stacked entry, oldest first (rows)
+        self._history = {key: np.zeros((self.info_history, n), np.float32) for key, n in self._stacked_sizes().items()}
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(
@@ -353,6 +362,8 @@ class EpuckEnv(gym.Env):
         self.robot.reset(x, y, theta)
         self._left = self._right = 0.0
         self.task.reset(self.np_random)
+        for rows in self._history.values():
+            rows.fill(0.0)
         return self._observe()
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -426,7 +437,17 @@ class EpuckEnv(gym.Env):
             "wheel_speeds": wheels,
             "proximity_and_wheels": proximity_and_wheels,
         }
+        for key, rows in self._history.items():
+            rows[:-1] = rows[1:]
+            rows[-1] = info[key]
+            info[f"{key}_history"] = rows.flatten()  # a copy: each step's info its own
         return obs, info
+
+    def _stacked_sizes(self) -> dict[str, int]:
+        """The ``info`` entries that ``info_history`` stacks, and their lengths."""
+        if self.info_history == 1:
+            return {}
+        return {"proximity": self.robot.n_rays, "proximity_and_wheels": self.robot.n_rays + 2}
 
     def _render_topdown(self) -> np.ndarray:
         size = self.render_size

@@ -248,6 +248,29 @@ def test_wheel_speed_source_advises_a_camera_learner_through_its_info_entry(tmp_
     camera.close()
 
 
+def test_frame_stacked_source_advises_a_camera_learner_through_the_info_history(tmp_path):
+    import gymnasium as gym
+    from stable_baselines3.common.vec_env import VecFrameStack
+
+    import epuck_gym  # noqa: F401
+
+    stacked = VecFrameStack(DummyVecEnv([lambda: gym.make("EpuckProximity-v0")]), 4)  # the zoo's frame_stack: 4
+    source = BDPI("MlpPolicy", stacked, seed=0, **TINY)
+    source.save(tmp_path / "stacked.zip")
+    camera = gym.make("EpuckCamera-v0", camera_width=16, camera_height=12, info_history=4)
+    kwargs = {**TINY, "policy_kwargs": dict(net_arch=[8], features_extractor_kwargs=dict(features_dim=16))}
+    model = BDPI("CnnPolicy", camera, advisor=str(tmp_path / "stacked.zip"), advisor_obs_key="proximity_history", **kwargs)
+    model.learn(20)
+    _, info = camera.reset(seed=0, options={"pose": (0.0, -0.38, -1.2)})  # facing a wall
+    for _ in range(3):
+        _, _, _, _, info = camera.step(3)
+    assert info["proximity_history"].any()
+    obs_tensor, _ = source.policy.obs_to_tensor(info["proximity_history"][None])
+    expected = source.policy.action_probabilities(obs_tensor).detach().numpy()
+    np.testing.assert_allclose(model.advice([info]), expected, rtol=1e-5)
+    camera.close()
+
+
 # ----------------------------------------------------------------------------------------------
 # Save / load
 # ----------------------------------------------------------------------------------------------

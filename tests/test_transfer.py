@@ -259,7 +259,9 @@ def test_frame_stacked_source_advises_a_camera_learner_through_the_info_history(
     source.save(tmp_path / "stacked.zip")
     camera = gym.make("EpuckCamera-v0", camera_width=16, camera_height=12, info_history=4)
     kwargs = {**TINY, "policy_kwargs": dict(net_arch=[8], features_extractor_kwargs=dict(features_dim=16))}
-    model = BDPI("CnnPolicy", camera, advisor=str(tmp_path / "stacked.zip"), advisor_obs_key="proximity_history", **kwargs)
+    model = BDPI(
+        "CnnPolicy", camera, advisor=str(tmp_path / "stacked.zip"), advisor_obs_key="proximity_history", **kwargs
+    )
     model.learn(20)
     _, info = camera.reset(seed=0, options={"pose": (0.0, -0.38, -1.2)})  # facing a wall
     for _ in range(3):

@@ -449,7 +449,8 @@ class BDPI(OffPolicyAlgorithm):
                 advice = _per_critic(batch.advice, rows, self.n_critics)  # pi_src of the replayed states (Eq. 5)
             groups = self.n_critics if self.actor_update == "sequential" else 1
             with th.set_grad_enabled(fits.actor_takes_forward and groups == 1):  # the joint fit's first forward too
-                pi = policy.action_probabilities(s, preprocessed=True, features=features_s)  # before the update: also the logs'
+                # pi before the update, also the logs'
+                pi = policy.action_probabilities(s, preprocessed=True, features=features_s)
             actor_loss = fits.fit_actor(s, q_a, advice, self.actor_lambda, tl, self.actor_epochs, groups, rows, pi)
 
         self._n_updates += gradient_steps

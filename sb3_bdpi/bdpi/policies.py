@@ -206,7 +206,9 @@ class BDPIPolicy(BasePolicy):
     def _build(self, lr_schedule: Schedule) -> None:
         n_actions = int(self.action_space.n)
         self.actor = Actor(self.make_features_extractor(), n_actions, self.actor_arch, self.activation_fn)
-        critic_extractor = self.actor.features_extractor if self.share_features_extractor else self.make_features_extractor()
+        critic_extractor = (
+            self.actor.features_extractor if self.share_features_extractor else self.make_features_extractor()
+        )
         self.critic = CriticEnsemble(critic_extractor, self.n_critics, n_actions, self.critic_arch, self.activation_fn)
         # The algorithm updates both learning rates before every training step
         self.actor_optimizer = self.optimizer_class(self.actor.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)

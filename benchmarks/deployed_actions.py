@@ -55,7 +55,7 @@ def env_kwargs(model: BDPI) -> tuple[str, dict]:
     """The env id and frame size (or wheel speeds) a model was trained on, from its observation space."""
     shape = model.observation_space.shape
     if len(shape) != 3:  # proximity; 2 more numbers when trained with observe_wheel_speeds
-        return "EpuckProximity-v0", {"observe_wheel_speeds": True} if proximity_reading(shape[0]) > N_RAYS else {}
+        return "EpuckProximity-v0", {"observe_wheel_speeds": True} if proximity_reading(model) > N_RAYS else {}
     height, width = shape[1:] if channels_first(shape) else shape[:2]
     return "EpuckCamera-v0", {"camera_width": int(width), "camera_height": int(height)}
 
@@ -64,13 +64,10 @@ def channels_first(shape: tuple[int, ...]) -> bool:
     return shape[0] < shape[-1]  # (C, H, W) as SB3 saves it, C = 3 frames' worth or a stack of them
 
 
-def proximity_reading(size: int) -> int:
-    """The length of one proximity observation in a (stacked) vector of ``size``: the 8 rays, or
-    8 + 2 wheel speeds (a vector of 40 reads as 4 stacks of 10, the zoo's usual frame_stack)."""
-    with_wheels = N_RAYS + 2
-    if size % with_wheels == 0 and (size % N_RAYS != 0 or size // with_wheels == 4):
-        return with_wheels
-    return N_RAYS
+def proximity_reading(model: BDPI) -> int:
+    """The length of one proximity observation of a proximity model (of each, when stacked): the 8
+    rays, or 8 + 2 wheel speeds, the only entries whose lower bound is below 0."""
+    return N_RAYS + 2 if (model.observation_space.low < 0).any() else N_RAYS
 
 
 def stacked_frames(model: BDPI) -> int:
@@ -78,7 +75,7 @@ def stacked_frames(model: BDPI) -> int:
     ``frame_stack``; 1 without)."""
     shape = model.observation_space.shape
     if len(shape) != 3:
-        return shape[0] // proximity_reading(shape[0])
+        return shape[0] // proximity_reading(model)
     channels = shape[0] if channels_first(shape) else shape[-1]
     return max(channels // RGB, 1)
 

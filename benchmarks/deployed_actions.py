@@ -23,7 +23,7 @@ zoo's evaluation does. Each model gets, on the frame size it was trained on:
 
 Baselines on the same poses, in the same run: the controller itself (sampled, and greedy: its
 most likely action) and "always accelerate both". A model trained with the zoo's ``frame_stack``
-is deployed on the same stacked frames (:class:`StackedFrames`). A trained proximity model is
+is deployed on the same stacked frames (``sb3_bdpi.common.wrappers.StackedFrames``). A trained proximity model is
 run on EpuckProximity-v0 from the same poses.
 """
 
@@ -34,7 +34,6 @@ import csv
 import functools
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -44,6 +43,7 @@ import epuck_gym
 from epuck_gym import POSE_SEED, controller_states, evaluate_fixed_poses
 from epuck_gym.envs.task import ACTION_NAMES
 from sb3_bdpi import BDPI
+from sb3_bdpi.common.wrappers import StackedFrames
 
 FORWARD = ACTION_NAMES.index("accelerate both")
 RANDOM_SHARE = 0.1
@@ -78,35 +78,6 @@ def stacked_frames(model: BDPI) -> int:
         return shape[0] // proximity_reading(model)
     channels = shape[0] if channels_first(shape) else shape[-1]
     return max(channels // RGB, 1)
-
-
-class StackedFrames(gym.Wrapper):
-    """The last ``n`` frames of an env, stacked on the channel axis as SB3's ``VecFrameStack`` stacks
-    them (oldest first, zeros before the episode's first frame), for a model trained with the zoo's
-    ``frame_stack``."""
-
-    def __init__(self, env: gym.Env, n: int) -> None:
-        super().__init__(env)
-        low, high = env.observation_space.low, env.observation_space.high
-        self.observation_space = gym.spaces.Box(
-            np.repeat(low, n, axis=-1), np.repeat(high, n, axis=-1), dtype=env.observation_space.dtype
-        )
-        self.stack = np.zeros(self.observation_space.shape, dtype=env.observation_space.dtype)
-        self.channels = env.observation_space.shape[-1]
-
-    def _push(self, frame: np.ndarray) -> np.ndarray:
-        self.stack = np.roll(self.stack, -self.channels, axis=-1)
-        self.stack[..., -self.channels :] = frame
-        return self.stack.copy()
-
-    def reset(self, **kwargs: Any) -> tuple[np.ndarray, dict]:
-        frame, info = self.env.reset(**kwargs)
-        self.stack[...] = 0
-        return self._push(frame), info
-
-    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
-        frame, reward, terminated, truncated, info = self.env.step(action)
-        return self._push(frame), float(reward), terminated, truncated, info
 
 
 def stack_probe_frames(frames: np.ndarray, n: int) -> np.ndarray:

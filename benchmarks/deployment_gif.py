@@ -2,12 +2,14 @@
 
 Usage:
     python benchmarks/deployment_gif.py --out docs/_static/deployed_camera.gif \
-        "with transfer=runs/tl03_s0" "without transfer=runs/none_s0" [--steps 300] [--seed 1003]
+        "student=runs/both_s0" "teacher=controller" "without transfer=runs/none_s0" [--steps 300] [--seed 1003]
 
 Each ``LABEL=FOLDER`` is a zoo log folder (``-f`` of the training run, holding
 ``bdpi/EpuckCamera-v0_1/``). Every policy is recorded by the project's ``record_video`` with
 ``--deterministic`` from the same start pose (``--seed``), alone: ``predict`` never asks the
-advisor. The MP4s are then put side by side under their labels, every third frame, as a GIF.
+advisor. ``LABEL=controller`` records the scripted teacher instead (greedy, reading the
+proximity sensors of ``info``) on the same env and pose. The videos are then put side by side
+under their labels, every third frame, as a GIF.
 """
 
 from __future__ import annotations
@@ -36,6 +38,26 @@ def record(folder: Path, steps: int, seed: int, video_folder: Path) -> np.ndarra
     return iio.imread(video)
 
 
+def record_controller(steps: int, seed: int) -> np.ndarray:
+    """The frames of the scripted teacher's episode (greedy) from the same pose, as the env renders them."""
+    import gymnasium as gym
+
+    import epuck_gym
+
+    env = gym.make("EpuckCamera-v0", render_mode="rgb_array")
+    controller = epuck_gym.BraitenbergController()
+    _, info = env.reset(seed=seed)
+    frames = [env.render()]
+    for _ in range(steps):
+        action = int(np.argmax(controller(info["proximity"][None])[0]))
+        _, _, terminated, truncated, info = env.step(action)
+        frames.append(env.render())
+        if terminated or truncated:
+            break
+    env.close()
+    return np.stack(frames)
+
+
 def captioned(frame: np.ndarray, label: str) -> np.ndarray:
     image = Image.new("RGB", (frame.shape[1], frame.shape[0] + CAPTION_HEIGHT), "white")
     image.paste(Image.fromarray(frame), (0, CAPTION_HEIGHT))
@@ -53,10 +75,15 @@ def main() -> None:
     columns = []
     for spec in args.runs:
         label, sep, folder = spec.partition("=")
-        if not sep or not Path(folder).is_dir():
-            raise SystemExit(f"expected LABEL=FOLDER with an existing zoo log folder, got {spec!r}")
-        with tempfile.TemporaryDirectory() as tmp:
-            frames = record(Path(folder), args.steps, args.seed, Path(tmp))
+        if sep and folder == "controller":
+            frames = record_controller(args.steps, args.seed)
+        elif not sep or not Path(folder).is_dir():
+            raise SystemExit(
+                f"expected LABEL=FOLDER with an existing zoo log folder (or LABEL=controller), got {spec!r}"
+            )
+        else:
+            with tempfile.TemporaryDirectory() as tmp:
+                frames = record(Path(folder), args.steps, args.seed, Path(tmp))
         columns.append([captioned(f, label) for f in frames[::FRAME_STRIDE]])
     n = min(len(c) for c in columns)
     gif = [np.concatenate([c[i] for c in columns], axis=1) for i in range(n)]

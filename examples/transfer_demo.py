@@ -1,10 +1,11 @@
 """Train a camera-only e-puck with and without a proximity-sensor advisor, then deploy both alone.
 
-    python examples/transfer_demo.py                    # about 11 minutes on 2 CPU cores
-    python examples/transfer_demo.py --steps 15000 --advisor path/to/proximity_source.zip
+    python examples/transfer_demo.py                    # about 7 minutes on 2 CPU cores (2026-12-24)
+    python examples/transfer_demo.py --steps 10000 --advisor path/to/proximity_source.zip
 
-The learner sees only 64x48 camera images, through CnnPolicy's defaults (a small CNN, critics on
-bootstrap resamples of one minibatch) and the deployment profile ``CAMERA_SETTINGS``. The
+The learner sees only its last 4 64x48 camera images (``CAMERA_FRAME_STACK``, SB3's
+``VecFrameStack``), through CnnPolicy's defaults (a small CNN, critics on bootstrap resamples of
+one minibatch) and the deployment profile ``CAMERA_SETTINGS``. The
 advisor (by default the scripted Braitenberg controller of ``epuck_gym``; or any saved SB3 model
 trained on ``EpuckProximity-v0``) reads ``info["proximity"]``, the 8 proximity sensors the robot
 will not have once deployed. A second camera learner trains for the same steps without it.
@@ -16,19 +17,24 @@ last lines say what transfer bought, and how far the student is from its teacher
 from __future__ import annotations
 
 # isort: off
-from sb3_bdpi import BDPI, CAMERA_SETTINGS  # before torch: idle threads sleep (docs/benchmarks.md)
+from sb3_bdpi import BDPI, CAMERA_FRAME_STACK, CAMERA_SETTINGS  # before torch: idle threads sleep (docs/benchmarks.md)
 
 # isort: on
 import argparse
 import time
 
+import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import VecFrameStack
 
 from epuck_gym import ACTION_NAMES, evaluate_fixed_poses  # registers the envs
 from sb3_bdpi.common.advisor import make_advisor
+from sb3_bdpi.common.wrappers import StackedFrames
 
 FORWARD = ACTION_NAMES.index("accelerate both")
+ADVICE = ("acting_advice", "learning_advice", "advised_episodes")  # what the learner without transfer leaves out
 
 
 class PrintProgress(BaseCallback):
@@ -51,8 +57,9 @@ class PrintProgress(BaseCallback):
 
 
 def train(name: str, steps: int, seed: int, tensorboard_log: str | None, **advice) -> BDPI:
-    settings = dict(CAMERA_SETTINGS) if advice else {k: v for k, v in CAMERA_SETTINGS.items() if "advice" not in k}
-    model = BDPI("CnnPolicy", "EpuckCamera-v0", **settings, **advice, tensorboard_log=tensorboard_log, seed=seed)
+    settings = dict(CAMERA_SETTINGS) if advice else {k: v for k, v in CAMERA_SETTINGS.items() if k not in ADVICE}
+    env = VecFrameStack(make_vec_env("EpuckCamera-v0", seed=seed), CAMERA_FRAME_STACK)
+    model = BDPI("CnnPolicy", env, **settings, **advice, tensorboard_log=tensorboard_log, seed=seed)
     print(f"training the camera policy {name} ({steps} env steps):", flush=True)
     model.learn(steps, callback=PrintProgress(name, every=max(steps // 10, 1)), tb_log_name=f"BDPI_camera_{name}")
     return model
@@ -81,7 +88,9 @@ def main() -> None:
         ("without transfer", lambda obs, info: without.predict(obs, deterministic=True)[0]),
         ("always forward", lambda obs, info: FORWARD),
     ):
-        result = evaluate_fixed_poses("EpuckCamera-v0", policy, args.poses)
+        frames = StackedFrames(gym.make("EpuckCamera-v0"), CAMERA_FRAME_STACK)  # the teacher reads info only
+        result = evaluate_fixed_poses(frames, policy, args.poses)
+        frames.close()
         turns = 1.0 - result.action_shares(len(ACTION_NAMES))[FORWARD]
         print(f"  {name:17s} mean return {result.returns.mean():6.1f}, turns or brakes in {turns:4.0%} of its steps")
     print(f"(the advised camera policy is saved in {args.out})")

@@ -1,30 +1,37 @@
 # The deployment profile: a camera-only e-puck that drives the room alone, learned in the lab
 # with transfer from a proximity-sensor advisor (acting and learning time). The same values as
-# sb3_bdpi.CAMERA_SETTINGS. Evidence: docs/results.md, "The camera policy deployed alone":
-# over 3 seeds, deployed alone (greedy, no advisor) on 10 fixed start poses it scores
-# 215.4 +- 30.5 and turns or brakes in 33% of probe states; the same settings without an
-# advisor 44.1 (always forward); the scripted controller 268.6; imitation of it 206.1. Seeds 7,
-# 11 and 12 (issue #26): 220.1, 149.5, 47.8 (0, 1, 3 poses below 0): 177 over the six seeds.
+# sb3_bdpi.CAMERA_SETTINGS and CAMERA_FRAME_STACK. Evidence: docs/results.md, "Can the student
+# outgrow its teacher?": over 5 seeds, deployed alone (greedy, no advisor) on the 10 fixed start
+# poses it scores 227.4 +- 47.0 (271.4, 235.5, 191.6, 185.1, 253.2; 1 pose of 50 below 0), above
+# behaviour cloning (195.0 +- 66.3, 5 of 50) and DAgger (206.3 +- 41.8, 3 of 50) of the same
+# teacher, below the teacher itself (the controller: 276.4 greedy). The previous profile (one
+# frame, every episode advised, 15,000 steps) averaged 177 over six seeds, 3 poses below 0 on one.
 #   python -m sb3_bdpi.train --algo bdpi --env EpuckCamera-v0 --conf-file bdpi_camera_deploy
 #   python benchmarks/deployed_actions.py logs/bdpi/EpuckCamera-v0_1/EpuckCamera-v0.zip
 # Default advisor: the env package's scripted Braitenberg controller (276 deployed greedy on the
 # 10 fixed poses), like the other camera configurations; a trained source instead (its final
 # model: the experiment's final models deployed better than its best models, docs/results.md):
 #   -params advisor:"'logs/bdpi/EpuckProximity-v0_1/EpuckProximity-v0.zip'"
-# With such BDPI sources (217.7 +- 88.1) and 10,000 steps the camera policy scores 132.2 +- 53.9
-# alone (python -m sb3_bdpi.experiments.paper, setting "both").
 EpuckCamera-v0:
-  # Budget: 15,000 steps (30 episodes), ~23 min alone on 2 cores, ~45 min beside another run.
-  # All measured runs used it. At 5,000 steps seeds 1 and 2 scored 156 and 178 on 5 of the
-  # poses, at 2,500 seed 1 scored -2: shorter budgets were not tried for the profile.
-  n_timesteps: 15000
+  # Budget: 10,000 steps (20 episodes), ~11 min beside another run on 2 cores (2026-12-24; 3x
+  # that on slower days). Chosen on other poses (env seeds 2000-2009, seeds 0 and 1): 210.8 at
+  # 10,000 against 209.4 at 15,000, so the cheaper one; seeds 2-4 were its test.
+  n_timesteps: 10000
+  # The last 4 frames (the zoo stacks them with VecFrameStack): one frame does not show the
+  # robot's motion (its wheel speeds), which decides whether to brake or turn near a wall. Seed
+  # 12, selection poses, 10,000 steps: 171.7 stacked against 102.5 with one frame; the pose that
+  # defeated every one-frame policy (-248 to -268) it drives from (223). Costs 0.55x the speed.
+  frame_stack: 4
   # CnnPolicy's defaults: RobotCameraCNN on the env's 64x48 frames, critic_sampling 'auto' ->
   # 'bootstrap' (one minibatch, a bootstrap resample per critic): ~15-23 env steps/s at these
   # settings, against 1.2 with independent minibatches and 0.4 with NatureCNN.
   # Resolution: the env's default 64x48 RGB (no env_kwargs); 16x12 loses what a supervised probe
   # reads from 64x48 frames (69% against 77% of the controller's actions, docs/results.md).
   policy: 'CnnPolicy'
-  policy_kwargs: "dict(net_arch=[100])"  # the paper's hidden layer of 100
+  # The paper's hidden layer of 100, and separate actor and critic encoders: one shared encoder
+  # (share_features_extractor=True, 1.58x the speed over whole runs) deployed at 76.8 against
+  # 271.4 on the fixed poses (seed 0) and 159.1 against 171.7 on the selection poses (seed 12).
+  policy_kwargs: "dict(net_arch=[100])"
   # 1e-4 (100x the paper's camera rate): the paper's 1e-6 at 1 epoch moves the actor too little
   # within any CPU budget here (all 12 camera policies of the experiment drove forward everywhere).
   learning_rate: !!float 1e-4
@@ -49,3 +56,9 @@ EpuckCamera-v0:
   # 44.1): tl 0.01 (the paper's) 44.1, it drives forward everywhere; tl 0.3: 179.9; tl 0.5: 201.2
   # (seeds 1 and 2 at tl 0.5: 222.8 and 222.1). Larger values were not measured.
   learning_advice: 0.5
+  # Half the episodes (drawn at each episode's start) act without advice, so that the buffer
+  # holds the student's own mistakes near walls, as DAgger's does. Seed 12 (where the
+  # always-advised profile scored 47.8 on the fixed poses), selection poses, one frame, 15,000
+  # steps: 168.3; fading advice instead ([1, 0] of the episodes, tl [0.5, 0.1]) 164.2. With 4
+  # frames at 10,000 steps: 171.7 with the half, 134.9 fading.
+  advised_episodes: 0.5

@@ -19,10 +19,28 @@ TRANSFER_SETTINGS = {
 
 # The camera learner's deployment profile, chosen by measurement (docs/results.md); the same
 # values as hyperparams/bdpi_camera_deploy.yml. With CnnPolicy's defaults (RobotCameraCNN,
-# critics on bootstrap resamples of one minibatch) and the paper's 16 critics and batch 256:
-# BDPI("CnnPolicy", "EpuckCamera-v0", advisor=..., **CAMERA_SETTINGS)
-CAMERA_SETTINGS = dict(learning_rate=1e-4, critic_epochs=1, actor_epochs=1, acting_advice=True, learning_advice=0.5)
+# critics on bootstrap resamples of one minibatch) and the paper's 16 critics and batch 256, on
+# the last CAMERA_FRAME_STACK frames (SB3's VecFrameStack, the zoo's frame_stack):
+# BDPI("CnnPolicy", VecFrameStack(make_vec_env("EpuckCamera-v0"), CAMERA_FRAME_STACK), advisor=..., **CAMERA_SETTINGS)
+CAMERA_SETTINGS = dict(
+    learning_rate=1e-4,
+    critic_epochs=1,
+    actor_epochs=1,
+    acting_advice=True,
+    learning_advice=0.5,
+    advised_episodes=0.5,  # half the episodes unadvised: the buffer holds the student's own mistakes
+)
+CAMERA_FRAME_STACK = 4  # motion (its own wheel speeds) is what one frame does not show
 
 __version__ = "0.1.0"
 
-__all__ = ["BDPI", "CAMERA_SETTINGS", "TRANSFER_SETTINGS", "CnnPolicy", "MlpPolicy", "MultiInputPolicy", "__version__"]
+__all__ = [
+    "BDPI",
+    "CAMERA_FRAME_STACK",
+    "CAMERA_SETTINGS",
+    "TRANSFER_SETTINGS",
+    "CnnPolicy",
+    "MlpPolicy",
+    "MultiInputPolicy",
+    "__version__",
+]

@@ -89,24 +89,27 @@ def test_dagger_labels_the_students_own_frames_and_saves_a_deployable_bdpi(tmp_p
     assert model.action_space.contains(int(model.predict(frame, deterministic=True)[0]))
 
 
-def test_stacked_frames_match_the_zoos_frame_stack():
-    """A model trained with the zoo's frame_stack is deployed on the frames VecFrameStack gives it."""
+def benchmark_module(name: str):
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("deployed_actions", BENCHMARKS / "deployed_actions.py")
-    deployed_actions = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(deployed_actions)
-    ours = deployed_actions.StackedFrames(gym.make("EpuckCamera-v0"), 4)
-    zoo = VecFrameStack(DummyVecEnv([lambda: gym.make("EpuckCamera-v0")]), 4)
-    zoo.seed(5)
-    expected = zoo.reset()[0]
-    observed, _ = ours.reset(seed=5)
-    assert observed.shape == expected.shape == (48, 64, 12)
-    for action in [3, 3, 1, 4, 0, 2, 3, 3]:
-        np.testing.assert_array_equal(observed, expected)
-        expected = zoo.step(np.array([action]))[0][0]
-        observed = ours.step(action)[0]
-    np.testing.assert_array_equal(observed, expected)
+    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_gif_records_the_teacher_from_the_same_pose_as_the_env_renders_it():
+    frames = benchmark_module("deployment_gif").record_controller(steps=4, seed=1003)
+    env = gym.make("EpuckCamera-v0", render_mode="rgb_array")
+    env.reset(seed=1003)
+    assert frames.shape == (5, *env.render().shape)
+    np.testing.assert_array_equal(frames[0], env.render())
+    assert (frames[-1] != frames[0]).any()  # the robot moved
+
+
+def test_probe_frames_are_stacked_as_the_zoo_stacks_them():
+    """Probe states of a stacked model: each frame with its episode's previous ones, oldest first."""
+    deployed_actions = benchmark_module("deployed_actions")
     probe = np.arange(5)[:, None, None, None] * np.ones((5, 2, 2, 3), np.uint8)
     stacked = deployed_actions.stack_probe_frames(probe, 3)
     assert stacked.shape == (5, 2, 2, 9) and stacked[0, 0, 0].tolist() == [0] * 9

@@ -16,7 +16,7 @@ BLOCK = re.compile(r"```(\w+)\n(.*?)```", re.DOTALL)
 TINY_BUDGETS = {
     "model.learn(20_000": "model.learn(300",
     "model.learn(5_000": "model.learn(100",
-    "model.learn(15_000": "model.learn(300",
+    "model.learn(10_000": "model.learn(300",
     "for _ in range(500):": "for _ in range(20):",
 }
 # Shell lines checked elsewhere or that start a server: the paper experiment (tests/test_paper.py,

@@ -217,13 +217,14 @@ def test_shipped_files() -> None:
 
 
 def test_the_deployment_profile_is_camera_settings() -> None:
-    """hyperparams/bdpi_camera_deploy.yml and sb3_bdpi.CAMERA_SETTINGS say the same, with the
-    scripted controller as default advisor and the paper's ensemble and minibatch."""
-    from sb3_bdpi import CAMERA_SETTINGS
+    """hyperparams/bdpi_camera_deploy.yml says what sb3_bdpi.CAMERA_SETTINGS and CAMERA_FRAME_STACK
+    say, with the scripted controller as default advisor and the paper's ensemble and minibatch."""
+    from sb3_bdpi import CAMERA_FRAME_STACK, CAMERA_SETTINGS
 
     with open(zoo.shipped_conf("bdpi_camera_deploy")) as f:
         entry = yaml.safe_load(f)["EpuckCamera-v0"]
     assert {key: entry[key] for key in CAMERA_SETTINGS} == CAMERA_SETTINGS
+    assert entry["frame_stack"] == CAMERA_FRAME_STACK
     assert entry["advisor"] == "epuck_gym:BraitenbergController" and entry["policy"] == "CnnPolicy"
     assert (entry["n_critics"], entry["batch_size"]) == (16, 256)
 

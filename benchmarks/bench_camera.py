@@ -7,7 +7,8 @@ with the NatureCNN encoder (the paper's kind of network); with RobotCameraCNN (a
 for robot-camera frames), the critics' minibatches independent (the paper's); CnnPolicy's
 defaults (RobotCameraCNN, and the critics on bootstrap resamples of one shared minibatch:
 each distinct frame encoded once); the same with one encoder for actor and critics
-(``share_features_extractor=True``); with the parameter-free PooledImageExtractor (a 12x16 thumbnail of the 64x48
+(``share_features_extractor=True``); both on the last 4 frames (``VecFrameStack``, the
+deployment profile's input); with the parameter-free PooledImageExtractor (a 12x16 thumbnail of the 64x48
 frame); and with a 16x12 camera whose pixels are the features (the experiment's CPU profile).
 The bare env step rate (64x48) is printed as the baseline, and each rate as a fraction of it.
 """
@@ -22,7 +23,9 @@ import warnings
 
 import gymnasium as gym
 import torch as th
+from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.torch_layers import FlattenExtractor, NatureCNN
+from stable_baselines3.common.vec_env import VecFrameStack
 
 import epuck_gym  # noqa: F401  (registers the environments)
 from sb3_bdpi import BDPI
@@ -30,15 +33,19 @@ from sb3_bdpi.common.torch_layers import PooledImageExtractor, RobotCameraCNN
 
 PAPER_CAMERA = dict(n_critics=16, batch_size=256, critic_epochs=1, actor_epochs=1, learning_rate=1e-6)
 SMALL_CNN = dict(net_arch=[100], features_extractor_class=RobotCameraCNN)
-# (camera resolution width x height, policy_kwargs, BDPI kwargs)
+# (camera resolution width x height, policy_kwargs, BDPI kwargs, frames stacked)
 INDEPENDENT = dict(critic_sampling="independent")
+SHARED = dict(net_arch=[100], share_features_extractor=True)
 ENCODERS = {
-    "NatureCNN": ((64, 48), dict(net_arch=[100], features_extractor_class=NatureCNN), INDEPENDENT),
-    "RobotCameraCNN": ((64, 48), SMALL_CNN, INDEPENDENT),
-    "CnnPolicy default (RobotCameraCNN, bootstrap)": ((64, 48), dict(net_arch=[100]), {}),
-    "CnnPolicy, one shared encoder": ((64, 48), dict(net_arch=[100], share_features_extractor=True), {}),
-    "PooledImageExtractor 12x16": ((64, 48), dict(net_arch=[100], features_extractor_class=PooledImageExtractor), {}),
-    "16x12 camera, flattened": ((16, 12), dict(net_arch=[100], features_extractor_class=FlattenExtractor), {}),
+    "NatureCNN": ((64, 48), dict(net_arch=[100], features_extractor_class=NatureCNN), INDEPENDENT, 1),
+    "RobotCameraCNN": ((64, 48), SMALL_CNN, INDEPENDENT, 1),
+    "CnnPolicy default (RobotCameraCNN, bootstrap)": ((64, 48), dict(net_arch=[100]), {}, 1),
+    "CnnPolicy, one shared encoder": ((64, 48), SHARED, {}, 1),
+    # The deployment profile's input: the last 4 frames (VecFrameStack, the zoo's frame_stack: 4)
+    "CnnPolicy default, 4 stacked frames": ((64, 48), dict(net_arch=[100]), {}, 4),
+    "CnnPolicy, 4 stacked frames, one shared encoder": ((64, 48), SHARED, {}, 4),
+    "PooledImageExtractor 12x16": ((64, 48), dict(SMALL_CNN, features_extractor_class=PooledImageExtractor), {}, 1),
+    "16x12 camera, flattened": ((16, 12), dict(net_arch=[100], features_extractor_class=FlattenExtractor), {}, 1),
 }
 
 
@@ -63,8 +70,9 @@ def main() -> None:
     alone = env_steps_per_second()
     print(f"{'env alone (random actions)':<52}{alone:>12.0f}")
     for name in args.encoders:
-        (width, height), policy_kwargs, kwargs = ENCODERS[name]
-        env = gym.make("EpuckCamera-v0", camera_width=width, camera_height=height)
+        (width, height), policy_kwargs, kwargs, n_stack = ENCODERS[name]
+        env = make_vec_env("EpuckCamera-v0", env_kwargs=dict(camera_width=width, camera_height=height))
+        env = VecFrameStack(env, n_stack) if n_stack > 1 else env
         model = BDPI("CnnPolicy", env, buffer_size=5000, policy_kwargs=policy_kwargs, seed=0, **PAPER_CAMERA, **kwargs)
         model.learn(model.learning_starts + 10)  # fill the buffer past learning_starts
         start = time.perf_counter()

@@ -1,10 +1,13 @@
 """Mean and 95% interval over seeds of ``deployed_actions.py --csv`` rows.
 
 Usage: python benchmarks/deployment_table.py benchmarks/results/camera_deployment.csv
+       python benchmarks/deployment_table.py benchmarks/results/camera_fs4_deployment.csv \
+           benchmarks/results/imitation_baselines.csv --poses fixed
 
 Rows whose model label ends in `` seed <k>`` are grouped by what comes before it; the others
-(the baselines) are printed as they are. Interval: mean ± half-width of the 95% Student-t
-interval over the group's seeds.
+(the baselines) are printed as they are, once per label over all the files. ``--poses PREFIX``
+keeps only the rows whose ``poses`` column (where a file has one) starts with PREFIX.
+Interval: mean ± half-width of the 95% Student-t interval over the group's seeds.
 """
 
 from __future__ import annotations
@@ -30,16 +33,21 @@ def interval(values: list[float], digits: int = 2) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("csv", type=Path)
+    parser.add_argument("csv", type=Path, nargs="+")
+    parser.add_argument("--poses", default="", help="only rows whose 'poses' column starts with this")
     args = parser.parse_args()
     groups: dict[str, list[dict]] = {}
-    baselines = []
-    for row in csv.DictReader(args.csv.open()):
-        match = re.fullmatch(r"(.*) seed \d+", row["model"])
-        if match:
-            groups.setdefault(match.group(1), []).append(row)
-        else:
-            baselines.append(row)
+    baselines: dict[str, dict] = {}
+    for path in args.csv:
+        for row in csv.DictReader(path.open()):
+            if not row.get("poses", args.poses).startswith(args.poses):
+                continue
+            match = re.fullmatch(r"(.*) seed \d+", row["model"])
+            if match:
+                groups.setdefault(match.group(1), []).append(row)
+            else:
+                baselines.setdefault(row["model"], row)
+    baselines = list(baselines.values())
     print("| policy, deployed alone | seeds | " + " | ".join(COLUMNS) + " | poses below 0 | per seed |")
     print("|---|---:|" + "---:|" * len(COLUMNS) + "---:|---|")
     for name, rows in groups.items():

@@ -114,3 +114,29 @@ def test_probe_frames_are_stacked_as_the_zoo_stacks_them():
     stacked = deployed_actions.stack_probe_frames(probe, 3)
     assert stacked.shape == (5, 2, 2, 9) and stacked[0, 0, 0].tolist() == [0] * 9
     assert stacked[4, 0, 0].tolist() == [2, 2, 2, 3, 3, 3, 4, 4, 4]
+
+
+def test_deployment_table_groups_seeds_over_files_and_keeps_one_pose_set(tmp_path):
+    header = "poses,model,env,return,min,turns or brakes,agrees,critics agree,per pose\n"
+    (tmp_path / "a.csv").write_text(
+        header
+        + "fixed 1000-1009,student seed 0,camera,100.0,-5,0.3,0.6,1.0,-5 205\n"
+        + "fixed 1000-1009,student seed 1,camera,200.0,190,0.3,0.6,1.0,190 210\n"
+        + "selection 2000-2009,student seed 0,camera,900.0,900,0.3,0.6,1.0,900 900\n"
+        + "fixed 1000-1009,teacher,camera,250.0,240,,,,240 260\n"
+    )
+    (tmp_path / "b.csv").write_text(  # no poses column: kept whatever --poses says
+        "model,env,return,min,turns or brakes,agrees,critics agree,per pose\n"
+        + "DAgger seed 0,camera,50.0,40,0.1,0.2,0.3,40 60\nteacher,camera,250.0,240,,,,240 260\n"
+    )
+    command = [
+        sys.executable,
+        str(BENCHMARKS / "deployment_table.py"),
+        str(tmp_path / "a.csv"),
+        str(tmp_path / "b.csv"),
+    ]
+    table = subprocess.run([*command, "--poses", "fixed"], capture_output=True, text=True, check=True).stdout
+    student = next(line for line in table.splitlines() if line.startswith("| student |"))
+    assert "| 2 |" in student and "150.00 ±" in student and "1 of 4" in student  # the selection row left out
+    assert sum(line.startswith("| teacher |") for line in table.splitlines()) == 2  # once, and its per-pose row
+    assert any(line.startswith("| DAgger | 1 |") for line in table.splitlines())

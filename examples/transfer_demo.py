@@ -1,6 +1,6 @@
 """Train a camera-only e-puck with and without a proximity-sensor advisor, then deploy both alone.
 
-    python examples/transfer_demo.py                    # about 7 minutes on 2 CPU cores (2026-12-24)
+    python examples/transfer_demo.py                    # 6.4 minutes alone on 2 CPU cores (2026-12-24)
     python examples/transfer_demo.py --steps 10000 --advisor path/to/proximity_source.zip
 
 The learner sees only its last 4 64x48 camera images (``CAMERA_FRAME_STACK``, SB3's
@@ -67,7 +67,7 @@ def train(name: str, steps: int, seed: int, tensorboard_log: str | None, **advic
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=5000, help="training env steps per camera policy")
+    parser.add_argument("--steps", type=int, default=3000, help="training env steps per camera policy")
     parser.add_argument("--advisor", default="epuck_gym:BraitenbergController", help="advisor spec or .zip path")
     parser.add_argument("--poses", type=int, default=5, help="fixed start poses of the deployment (500 steps each)")
     parser.add_argument("--out", default="transfer_demo_camera.zip", help="where to save the advised camera policy")

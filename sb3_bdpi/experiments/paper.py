@@ -18,8 +18,9 @@ runs are skipped, so an interrupted experiment resumes where it stopped. The zoo
 Profiles (``--profile``), i.e. how the camera runs learn:
 
 - ``deploy`` (the default): the deployment profile, ``hyperparams/bdpi_camera_deploy.yml``, for
-  every camera setting (64x48 frames, ``CnnPolicy``'s ``RobotCameraCNN``, learning rate 1e-4,
-  tl 0.5 where there is transfer at learning time); the settings differ in their transfer only.
+  every camera setting (the last 4 64x48 frames, ``CnnPolicy``'s ``RobotCameraCNN``, learning
+  rate 1e-4, tl 0.5 where there is transfer at learning time, half the episodes unadvised where
+  there is transfer at acting time); the settings differ in their transfer only.
 - ``paper-16x12``: the paper's values (learning rate 1e-6, tl 0.03 and 0.01) on 16x12 frames
   whose pixels are the features of an MLP per critic: the project's first CPU profile.
 - ``paper-cnn`` (also ``--cnn``): the paper's values on 64x48 frames through ``CnnPolicy``.

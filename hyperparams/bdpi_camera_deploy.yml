@@ -13,9 +13,9 @@
 # model: the experiment's final models deployed better than its best models, docs/results.md):
 #   -params advisor:"'logs/bdpi/EpuckProximity-v0_1/EpuckProximity-v0.zip'"
 EpuckCamera-v0:
-  # Budget: 10,000 steps (20 episodes), ~11 min beside another run on 2 cores (2026-12-24; 3x
-  # that on slower days). Chosen on other poses (env seeds 2000-2009, seeds 0 and 1): 210.8 at
-  # 10,000 against 209.4 at 15,000, so the cheaper one; seeds 2-4 were its test.
+  # Budget: 10,000 steps (20 episodes), ~11 min beside another run on 2 cores (2026-12-24; up
+  # to 5x that on slower or busier days). Chosen on other poses (env seeds 2000-2009, seeds 0
+  # and 1): 210.8 at 10,000 against 209.4 at 15,000, so the cheaper one; seeds 2-4 were its test.
   n_timesteps: 10000
   # The last 4 frames (the zoo stacks them with VecFrameStack): one frame does not show the
   # robot's motion (its wheel speeds), which decides whether to brake or turn near a wall. Seed
@@ -24,7 +24,8 @@ EpuckCamera-v0:
   frame_stack: 4
   # CnnPolicy's defaults: RobotCameraCNN on the env's 64x48 frames, critic_sampling 'auto' ->
   # 'bootstrap' (one minibatch, a bootstrap resample per critic): ~15-23 env steps/s at these
-  # settings, against 1.2 with independent minibatches and 0.4 with NatureCNN.
+  # settings on one frame (4 frames: 0.55x), against 1.2 with independent minibatches and 0.4
+  # with NatureCNN.
   # Resolution: the env's default 64x48 RGB (no env_kwargs); 16x12 loses what a supervised probe
   # reads from 64x48 frames (69% against 77% of the controller's actions, docs/results.md).
   policy: 'CnnPolicy'

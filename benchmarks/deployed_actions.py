@@ -19,7 +19,10 @@ zoo's evaluation does. Each model gets, on the frame size it was trained on:
 - "agrees": the share of probe states where it picks the controller's most likely action;
 - "critics agree": the share of its N_c critics whose greedy action (argmax of Q^A) is the
   critics' most common one, averaged over probe states (1 = the ensemble acts as one critic;
-  how independent the critics stay, e.g. under ``critic_sampling="bootstrap"``).
+  how independent the critics stay, e.g. under ``critic_sampling="bootstrap"``);
+- "critics forward": the share of probe states where the critics' most common greedy action is
+  "accelerate both" (the greedy controller's row gives its own share of that action, for scale:
+  critics that pick it where the controller turns have not learned what the walls cost).
 
 Baselines on the same poses, in the same run: the controller itself (sampled, and greedy: its
 most likely action) and "always accelerate both". A model trained with the zoo's ``frame_stack``
@@ -105,15 +108,19 @@ def action_columns(actions: np.ndarray, controller_actions: np.ndarray) -> dict[
     return columns
 
 
-def critics_agreement(model: BDPI, obs: np.ndarray) -> float:
-    """Mean share of the critics whose greedy action is the critics' plurality action."""
+def critics_columns(model: BDPI, obs: np.ndarray) -> dict[str, float]:
+    """How the critics' greedy actions (argmax of Q^A) spread over the ensemble and the probe states."""
     policy = model.policy
     with th.no_grad():
         batch, _ = policy.obs_to_tensor(obs)
         rows = th.arange(len(obs)).expand(policy.n_critics, -1)
         greedy = policy.critic(policy.critic_features(batch, rows=rows)).argmax(dim=-1)  # (N_c, B)
     counts = th.nn.functional.one_hot(greedy, int(model.action_space.n)).sum(dim=0)  # (B, |A|)
-    return float((counts.max(dim=1).values / policy.n_critics).mean())
+    plurality = counts.argmax(dim=1)
+    return {
+        "critics agree": float((counts.max(dim=1).values / policy.n_critics).mean()),
+        "critics forward": float((plurality == FORWARD).float().mean()),
+    }
 
 
 def baselines(controller: epuck_gym.BraitenbergController, seed: int) -> list[tuple[str, Callable]]:
@@ -170,7 +177,10 @@ def main() -> None:
             baselines_done.add(key)
             for name, policy in baselines(controller, args.seed):
                 returns = evaluate_fixed_poses(env_id, policy, args.poses, args.pose_seed, **kwargs).returns
-                rows.append({"model": name, "env": where} | return_columns(returns))
+                row = {"model": name, "env": where} | return_columns(returns)
+                if name == "BraitenbergController (greedy)":  # what it does in the probe states, for scale
+                    row |= action_columns(controller_actions, controller_actions)
+                rows.append(row)
 
         def deployed(o: np.ndarray, i: dict, model: BDPI = model) -> int:
             return int(model.predict(o, deterministic=True)[0])
@@ -183,9 +193,10 @@ def main() -> None:
         actions, _ = model.predict(seen, deterministic=True)
         row = {"model": label, "env": where} | return_columns(returns)
         row |= action_columns(np.asarray(actions), controller_actions)
-        rows.append(row | {"critics agree": critics_agreement(model, seen)})
+        rows.append(row | critics_columns(model, seen))
         print(f"done: {label}", flush=True)
-    columns = ["model", "env", "return", "min", *ACTION_NAMES, "turns or brakes", "agrees", "critics agree"]
+    columns = ["model", "env", "return", "min", *ACTION_NAMES, "turns or brakes", "agrees"]
+    columns += ["critics agree", "critics forward"]
     poses = f"{args.poses} fixed start poses (env seeds {args.pose_seed}..)"
     print(f"\n{poses}, {args.steps} probe states (seed {args.seed})\n")
     print("| " + " | ".join(columns) + " |")

@@ -8,6 +8,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack
 
 import epuck_gym  # noqa: F401  (registers the environments)
@@ -60,6 +61,10 @@ def test_deployed_actions_measures_a_model_beside_its_baselines(tmp_path):
     assert sum(shares) == pytest.approx(1.0)
     assert float(model["turns or brakes"]) == pytest.approx(1.0 - float(model["accelerate both"]))
     assert 0.25 <= float(model["critics agree"]) <= 1.0  # 4 critics: at least one in four agree
+    assert 0.0 <= float(model["critics forward"]) <= 1.0
+    greedy = rows["BraitenbergController (greedy)"]  # its own actions in the probe states, for scale
+    assert float(greedy["agrees"]) == 1.0
+    assert float(greedy["turns or brakes"]) == pytest.approx(1.0 - float(greedy["accelerate both"]))
     assert float(rows["always accelerate both"]["return"]) >= float(rows["always accelerate both"]["min"])
     per_pose = [float(r) for r in model["per pose"].split()]  # one return per pose, in the CSV
     assert len(per_pose) == 2 and np.mean(per_pose) == pytest.approx(float(model["return"]), abs=0.5)
@@ -96,6 +101,20 @@ def benchmark_module(name: str):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def test_critics_forward_reads_the_critics_greedy_action():
+    deployed_actions = benchmark_module("deployed_actions")
+    env = gym.make("EpuckCamera-v0", camera_width=16, camera_height=12)
+    model = BDPI("CnnPolicy", env, n_critics=4, seed=0)
+    frames = np.stack([env.reset(seed=seed)[0] for seed in range(3)])
+    for slot in model.policy.critic.slots:  # every Q^A and Q^B prefers one action everywhere
+        with th.no_grad():
+            slot.layers[-1].bias[:, deployed_actions.FORWARD] += 1e3
+    assert deployed_actions.critics_columns(model, frames) == {"critics agree": 1.0, "critics forward": 1.0}
+    with th.no_grad():
+        model.policy.critic.q_a.layers[-1].bias[:, deployed_actions.FORWARD] -= 2e3  # now it is the worst
+    assert deployed_actions.critics_columns(model, frames)["critics forward"] == 0.0
 
 
 def test_the_gif_records_the_teacher_from_the_same_pose_as_the_env_renders_it():

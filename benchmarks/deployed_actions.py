@@ -108,11 +108,14 @@ def action_columns(actions: np.ndarray, controller_actions: np.ndarray) -> dict[
     return columns
 
 
-def critics_columns(model: BDPI, obs: np.ndarray) -> dict[str, float]:
-    """How the critics' greedy actions (argmax of Q^A) spread over the ensemble and the probe states."""
+def critics_columns(model: BDPI, obs: np.ndarray, proximity: np.ndarray | None = None) -> dict[str, float]:
+    """How the critics' greedy actions (argmax of Q^A) spread over the ensemble and the probe
+    states; privileged critics (``critic_obs_key="proximity"``) read the states' ``proximity``."""
     policy = model.policy
+    if model.critic_obs_key not in (None, "proximity"):
+        return {}  # the probe states carry no other info entry
     with th.no_grad():
-        batch, _ = policy.obs_to_tensor(obs)
+        batch = policy.obs_to_tensor(obs)[0] if model.critic_obs_key is None else th.as_tensor(proximity)
         rows = th.arange(len(obs)).expand(policy.n_critics, -1)
         greedy = policy.critic(policy.critic_features(batch, rows=rows)).argmax(dim=-1)  # (N_c, B)
     counts = th.nn.functional.one_hot(greedy, int(model.action_space.n)).sum(dim=0)  # (B, |A|)
@@ -193,7 +196,7 @@ def main() -> None:
         actions, _ = model.predict(seen, deterministic=True)
         row = {"model": label, "env": where} | return_columns(returns)
         row |= action_columns(np.asarray(actions), controller_actions)
-        rows.append(row | critics_columns(model, seen))
+        rows.append(row | critics_columns(model, seen, proximity))
         print(f"done: {label}", flush=True)
     columns = ["model", "env", "return", "min", *ACTION_NAMES, "turns or brakes", "agrees"]
     columns += ["critics agree", "critics forward"]

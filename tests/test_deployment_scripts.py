@@ -117,6 +117,19 @@ def test_critics_forward_reads_the_critics_greedy_action():
     assert deployed_actions.critics_columns(model, frames)["critics forward"] == 0.0
 
 
+def test_critics_forward_feeds_privileged_critics_the_proximity_readings():
+    deployed_actions = benchmark_module("deployed_actions")
+    env = gym.make("EpuckCamera-v0", camera_width=16, camera_height=12)
+    model = BDPI("CnnPolicy", env, n_critics=2, critic_obs_key="proximity", seed=0)
+    frames, proximity = deployed_actions.probe_states(
+        "EpuckCamera-v0", (("camera_height", 12), ("camera_width", 16)), 20, 0
+    )
+    assert model.policy.critic.features_extractor.features_dim == proximity.shape[1]  # the 8 readings, not frames
+    with th.no_grad():
+        model.policy.critic.q_a.layers[-1].bias[:, deployed_actions.FORWARD] += 1e3
+    assert deployed_actions.critics_columns(model, frames, proximity)["critics forward"] == 1.0
+
+
 def test_the_gif_records_the_teacher_from_the_same_pose_as_the_env_renders_it():
     frames = benchmark_module("deployment_gif").record_controller(steps=4, seed=1003)
     env = gym.make("EpuckCamera-v0", render_mode="rgb_array")

@@ -27,6 +27,7 @@ from sb3_bdpi.common.buffers import AdvisedDictReplayBuffer, AdvisedReplayBuffer
 from sb3_bdpi.common.fading import Share, current, fading
 from sb3_bdpi.common.imports import import_object
 from sb3_bdpi.common.memory import keep_freed_memory
+from sb3_bdpi.common.privileged import InfoObservations
 from sb3_bdpi.common.transfer import Transfer
 
 SelfBDPI = TypeVar("SelfBDPI", bound="BDPI")
@@ -113,6 +114,12 @@ class BDPI(OffPolicyAlgorithm):
         learner's own mistakes (as DAgger does) and the critics learn what they cost. Drawn per
         episode and env; a ``(start, end)`` pair fades it linearly over training. 1: every
         episode advised (the paper's acting-time transfer)
+    :param critic_obs_key: The ``info`` entry the critics read instead of the observation, or
+        ``None`` (the paper's critics, which see what the actor sees). The critics only train the
+        actor, and only the actor is deployed, so in the lab they may read what the deployed
+        robot lacks: a camera learner's critics then learn what the walls cost from the
+        proximity readings (``"proximity"``), where from the frames they had not (docs/results.md).
+        Stored with each transition for s and s' (:mod:`sb3_bdpi.common.privileged`)
     :param replay_buffer_class: Replay buffer class to use. If ``None``, it will be automatically selected.
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
     :param optimize_memory_usage: Enable a memory efficient variant of the replay buffer
@@ -164,6 +171,7 @@ class BDPI(OffPolicyAlgorithm):
         acting_advice: bool = True,
         learning_advice: Share = 0.0,
         advised_episodes: Share = 1.0,
+        critic_obs_key: str | None = None,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
@@ -228,6 +236,10 @@ class BDPI(OffPolicyAlgorithm):
         self._advised_envs: np.ndarray | None = None  # which envs' current episodes are advised
         # The advisor, its info key and the advice of the current states (saved with the model)
         self.transfer = Transfer(advisor, advisor_obs_key)
+        # Privileged critics: the info entry they read, of the states now acted in (saved with the model)
+        self.critic_obs_key = critic_obs_key
+        self.critic_inputs = InfoObservations(critic_obs_key) if critic_obs_key is not None else None
+        self.critic_observation_space: spaces.Box | None = None  # found at the first setup
         self._check_hyperparameters()
 
         tl = fading("learning_advice", learning_advice)
@@ -256,9 +268,19 @@ class BDPI(OffPolicyAlgorithm):
                 f"AdvisedReplayBuffer or AdvisedDictReplayBuffer (sb3_bdpi.common.buffers), "
                 f"got {self.replay_buffer_class.__name__}"
             )
+        if self.critic_inputs is not None:
+            if self.critic_observation_space is None:  # a new model: the entry's shape, from one reset
+                if self.env is None:
+                    raise ValueError(f"critic_obs_key={self.critic_obs_key!r} needs an env to read info from")
+                self.env.reset()
+                self.critic_observation_space = self.critic_inputs.space(self.env.unwrapped.reset_infos)  # type: ignore[union-attr]
+            self.policy_kwargs["critic_observation_space"] = self.critic_observation_space
         super()._setup_model()
         # n_critics is BDPI's argument: the stored policy_kwargs stay the user's (load() compares them)
         del self.policy_kwargs["n_critics"]
+        if self.critic_observation_space is not None:
+            del self.policy_kwargs["critic_observation_space"]
+            self.replay_buffer.keep_critic_observations(self.critic_observation_space.shape)  # type: ignore[union-attr]
         lr = self.learning_rate if self.actor_learning_rate is None else self.actor_learning_rate
         self.actor_lr_schedule = as_schedule(lr)
         given = {key: self.__dict__.pop(key) for key in ("advisor", "advisor_obs_key") if key in self.__dict__}
@@ -271,7 +293,8 @@ class BDPI(OffPolicyAlgorithm):
         self.transfer.check_actions(int(self.action_space.n))  # type: ignore[union-attr]
         if self.critic_sampling == "auto":
             # Where a trainable encoder dominates the step, encode each distinct frame once
-            self.critic_sampling = "bootstrap" if self.policy.critic_features_trainable else "independent"
+            encoder = self.policy.critic_features_trainable or self.policy.actor_features_trainable
+            self.critic_sampling = "bootstrap" if encoder else "independent"
         self.fits: PyTorchFits | None = None  # chosen by backend at the first learn()
 
     # ----------------------------------------------------------------------------------------
@@ -348,12 +371,15 @@ class BDPI(OffPolicyAlgorithm):
         self.transfer.check_present()
         self._check_hyperparameters()  # again: they may have been changed since, or on load
         self._choose_fits()
-        if not self.transfer.fits(self.n_envs):
-            self._last_obs = None  # reset the env: the advice needs the infos of the first states
+        critic_inputs_fit = self.critic_inputs is None or self.critic_inputs.fits(self.n_envs)
+        if not (self.transfer.fits(self.n_envs) and critic_inputs_fit):
+            self._last_obs = None  # reset the env: the advice (and privileged critics) need the first states' infos
         env_reset = reset_num_timesteps or self._last_obs is None  # what super() resets the env on
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         if env_reset:  # new first states (a new env after set_env, too): their advice
             self.transfer.start(self.env.unwrapped.reset_infos)  # type: ignore[union-attr]
+            if self.critic_inputs is not None:
+                self.critic_inputs.start(self.env.unwrapped.reset_infos)  # type: ignore[union-attr]
             self._advised_envs = None
         return result
 
@@ -385,6 +411,9 @@ class BDPI(OffPolicyAlgorithm):
         # The advice of s_t goes with its transition; then the states now acted in are advised
         acted_in = self.transfer.step(dones, infos, self.env.unwrapped.reset_infos)  # type: ignore[union-attr]
         replay_buffer.stage_advice(acted_in)  # type: ignore[attr-defined]
+        if self.critic_inputs is not None:  # what privileged critics read of s_t and s_t+1
+            critic_obs = self.critic_inputs.step(dones, infos, self.env.unwrapped.reset_infos)  # type: ignore[union-attr]
+            replay_buffer.stage_critic_observations(*critic_obs)  # type: ignore[attr-defined]
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         self._draw_advised(np.asarray(dones, dtype=bool))  # the next episodes: advised or alone
 
@@ -428,6 +457,10 @@ class BDPI(OffPolicyAlgorithm):
             s, s_next = policy.preprocess(batch.observations), policy.preprocess(batch.next_observations)
             # A shared extractor encodes s once for the step; only the actor's fit trains it
             features_s = policy.encode_once(s)
+            # What the critics read of s and s': the observations, or the info entry (critic_obs_key)
+            c, c_next = (s, s_next)
+            if self.critic_inputs is not None:
+                c, c_next = batch.critic_observations, batch.next_critic_observations
             a, r, done = (
                 _per_critic(x, rows, self.n_critics) for x in (batch.actions.long(), batch.rewards, batch.dones)
             )
@@ -436,16 +469,16 @@ class BDPI(OffPolicyAlgorithm):
             for _ in range(self.n_critic_iterations):
                 critic.swap()
                 with th.set_grad_enabled(fits.critic_takes_forward):  # the fit's first forward too
-                    q_a = critic(policy.critic_features(s, True, rows, features_s))  # Q^A(s, .)
+                    q_a = critic(policy.critic_features(c, True, rows, features_s))  # Q^A(s, .)
                 with th.no_grad():
-                    q_next = critic.forward_a_b(policy.critic_features(s_next, True, rows))  # Q^A(s', .), Q^B(s', .)
+                    q_next = critic.forward_a_b(policy.critic_features(c_next, True, rows))  # Q^A(s', .), Q^B(s', .)
                     # done is 0 on time-limit truncation: those bootstrap
                     target = critic_target(q_a.detach(), q_next, a, r, done, self.gamma, self.critic_alpha)
-                critic_loss = fits.fit_critics(s, target, self.critic_epochs, rows, q_a)
+                critic_loss = fits.fit_critics(c, target, self.critic_epochs, rows, q_a)
 
             # Actor (Eq. 4-5): CPI towards every critic's greedy action on its own minibatch
             with th.no_grad():
-                q_a = critic(policy.critic_features(s, True, rows, features_s))
+                q_a = critic(policy.critic_features(c, True, rows, features_s))
                 advice = _per_critic(batch.advice, rows, self.n_critics)  # pi_src of the replayed states (Eq. 5)
             groups = self.n_critics if self.actor_update == "sequential" else 1
             with th.set_grad_enabled(fits.actor_takes_forward and groups == 1):  # the joint fit's first forward too

@@ -153,6 +153,10 @@ class BDPIPolicy(BasePolicy):
         features without a gradient. A training step then encodes each batch once for all of
         them, instead of once for the actor and once for the critics: on camera frames about a
         third less work (docs/benchmarks.md, "One shared encoder").
+    :param critic_observation_space: What privileged critics read instead of the observation
+        (set by the algorithm from its ``critic_obs_key``: an ``info`` entry such as the
+        proximity readings); their features extractor is then a flatten of it. ``None``: the
+        critics read the observation, as the actor does
     """
 
     action_space: spaces.Discrete
@@ -171,6 +175,7 @@ class BDPIPolicy(BasePolicy):
         optimizer_kwargs: dict[str, Any] | None = None,
         n_critics: int = 16,
         share_features_extractor: bool = False,
+        critic_observation_space: spaces.Box | None = None,
     ) -> None:
         super().__init__(
             observation_space,
@@ -200,15 +205,24 @@ class BDPIPolicy(BasePolicy):
             self.optimizer_kwargs = dict(fused=True)
         self.activation_fn = activation_fn
         self.n_critics = n_critics
+        if share_features_extractor and critic_observation_space is not None:
+            raise ValueError(
+                "share_features_extractor=True needs critics that read the observation, but these read "
+                f"{critic_observation_space} (critic_obs_key): the actor and the critics see different inputs"
+            )
         self.share_features_extractor = share_features_extractor
+        self.critic_observation_space = critic_observation_space
         self._build(lr_schedule)
 
     def _build(self, lr_schedule: Schedule) -> None:
         n_actions = int(self.action_space.n)
         self.actor = Actor(self.make_features_extractor(), n_actions, self.actor_arch, self.activation_fn)
-        critic_extractor = (
-            self.actor.features_extractor if self.share_features_extractor else self.make_features_extractor()
-        )
+        if self.critic_observation_space is not None:  # privileged critics: the info entry, flattened
+            critic_extractor: BaseFeaturesExtractor = FlattenExtractor(self.critic_observation_space)
+        elif self.share_features_extractor:
+            critic_extractor = self.actor.features_extractor
+        else:
+            critic_extractor = self.make_features_extractor()
         self.critic = CriticEnsemble(critic_extractor, self.n_critics, n_actions, self.critic_arch, self.activation_fn)
         # The algorithm updates both learning rates before every training step
         self.actor_optimizer = self.optimizer_class(self.actor.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
@@ -232,6 +246,7 @@ class BDPIPolicy(BasePolicy):
                 optimizer_kwargs=self.optimizer_kwargs,
                 n_critics=self.n_critics,
                 share_features_extractor=self.share_features_extractor,
+                critic_observation_space=self.critic_observation_space,
                 lr_schedule=self._dummy_schedule,
             )
         )
@@ -281,14 +296,20 @@ class BDPIPolicy(BasePolicy):
     ) -> th.Tensor:
         """Features of the critics' shared extractor, one batch per critic: (N_c, B, F).
 
+        :param obs: the observations, or with privileged critics what they read (``critic_obs_key``)
+
         :param rows: each critic's minibatch as indices into ``obs``, (N_c, B), so that every
             distinct observation is encoded once; ``None``: ``obs`` holds the N_c batches in turn
         :param features: the extractor's output for ``obs`` when the caller already has it
             (a shared extractor: the actor's forward); the critics read it without its gradient
         """
         if features is None:
+            if not preprocessed and self.critic_observation_space is None:
+                obs = self.preprocess(obs)
+            elif not preprocessed:  # an info entry: a float vector
+                obs = th.as_tensor(obs, device=self.device).float()
             with th.set_grad_enabled(th.is_grad_enabled() and not self.share_features_extractor):
-                features = self.critic.features_extractor(obs if preprocessed else self.preprocess(obs))
+                features = self.critic.features_extractor(obs)
         elif self.share_features_extractor:
             features = features.detach()
         return features[rows] if rows is not None else features.view(self.n_critics, -1, features.shape[-1])

@@ -5,6 +5,10 @@ computed once, when the state is acted in (the advisor is fixed), and stored nex
 transition at the same (position, env) index, so they stay aligned across episode boundaries
 and vectorized envs, and are saved with ``save_replay_buffer``.
 
+With privileged critics (``BDPI(critic_obs_key=...)``, :mod:`sb3_bdpi.common.privileged`) the
+buffer also keeps the ``info`` entry the critics read, of s and of s', at the same index
+(:meth:`~_AdviceStorage.keep_critic_observations`, then ``stage_critic_observations()``).
+
 ``add()`` keeps SB3's contract: without advice (no advisor, a buffer filled by hand) the advice
 stored is uniform, which changes nothing in BDPI's update. With an advisor, pass
 ``add(..., advice=...)``, or ``stage_advice()`` before SB3's own ``add()`` call (what BDPI does
@@ -29,6 +33,8 @@ class AdvisedReplayBufferSamples(NamedTuple):
     dones: th.Tensor
     rewards: th.Tensor
     advice: th.Tensor  # pi_src of each sampled state, (batch, n_actions)
+    critic_observations: th.Tensor | None = None  # what privileged critics read of s, and of s'
+    next_critic_observations: th.Tensor | None = None
 
 
 class AdvisedDictReplayBufferSamples(NamedTuple):
@@ -38,6 +44,8 @@ class AdvisedDictReplayBufferSamples(NamedTuple):
     dones: th.Tensor
     rewards: th.Tensor
     advice: th.Tensor
+    critic_observations: th.Tensor | None = None
+    next_critic_observations: th.Tensor | None = None
 
 
 class _AdviceStorage:
@@ -49,6 +57,20 @@ class _AdviceStorage:
         n_actions = int(self.action_space.n)  # type: ignore[attr-defined]
         self.advice = np.zeros((self.buffer_size, self.n_envs, n_actions), dtype=np.float32)  # type: ignore[attr-defined]
         self._staged_advice: np.ndarray | None = None
+        self.critic_observations: np.ndarray | None = None  # (buffer_size, n_envs, ...) with privileged critics
+        self.next_critic_observations: np.ndarray | None = None
+        self._staged_critic_observations: tuple[np.ndarray, np.ndarray] | None = None
+
+    def keep_critic_observations(self, shape: tuple[int, ...]) -> None:
+        """Store, from now on, what privileged critics read of each transition's s and s'."""
+        size = (self.buffer_size, self.n_envs, *shape)  # type: ignore[attr-defined]
+        self.critic_observations = np.zeros(size, dtype=np.float32)
+        self.next_critic_observations = np.zeros(size, dtype=np.float32)
+
+    def stage_critic_observations(self, acted_in: np.ndarray, reached: np.ndarray) -> None:
+        """Give what the critics read of the states acted in and reached, (n_envs, ...), for the
+        next ``add()``."""
+        self._staged_critic_observations = (acted_in, reached)
 
     @property
     def n_actions(self) -> int:
@@ -72,7 +94,28 @@ class _AdviceStorage:
         """SB3's ``add()``; ``advice``: pi_src of the states ``obs``, (n_envs, n_actions), or None
         (the advice staged by :meth:`stage_advice`, else uniform)."""
         self._store_advice(advice)
+        self._store_critic_observations()
         super().add(obs, next_obs, action, reward, done, infos)  # type: ignore[misc]
+
+    def _store_critic_observations(self) -> None:
+        if self.critic_observations is None:
+            return
+        if self._staged_critic_observations is None:
+            raise ValueError(
+                "this buffer keeps what privileged critics read (critic_obs_key): stage it with "
+                "stage_critic_observations() before each add()"
+            )
+        (acted_in, reached), self._staged_critic_observations = self._staged_critic_observations, None
+        self.critic_observations[self.pos] = acted_in  # type: ignore[attr-defined]
+        self.next_critic_observations[self.pos] = reached  # type: ignore[attr-defined,index]
+
+    def _critic_samples(self, rows: tuple[np.ndarray, np.ndarray]) -> dict[str, th.Tensor]:
+        if self.critic_observations is None:
+            return {}
+        return {
+            "critic_observations": self.to_torch(self.critic_observations[rows]),
+            "next_critic_observations": self.to_torch(self.next_critic_observations[rows]),  # type: ignore[index]
+        }
 
     def _store_advice(self, advice: np.ndarray | None) -> None:
         if advice is None:
@@ -118,7 +161,8 @@ class AdvisedReplayBuffer(_AdviceStorage, ReplayBuffer):
             self._normalize_reward(self.rewards[rows].reshape(-1, 1), env),
             self.advice[rows],
         )
-        return AdvisedReplayBufferSamples(*(self.to_torch(array) for array in data))  # type: ignore[arg-type]
+        samples = (self.to_torch(array) for array in data)
+        return AdvisedReplayBufferSamples(*samples, **self._critic_samples(rows))  # type: ignore[arg-type]
 
 
 class AdvisedDictReplayBuffer(_AdviceStorage, DictReplayBuffer):
@@ -142,4 +186,5 @@ class AdvisedDictReplayBuffer(_AdviceStorage, DictReplayBuffer):
             dones=self.to_torch(self._dones(rows)),
             rewards=self.to_torch(self._normalize_reward(self.rewards[rows].reshape(-1, 1), env)),
             advice=self.to_torch(self.advice[rows]),
+            **self._critic_samples(rows),
         )

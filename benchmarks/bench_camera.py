@@ -8,7 +8,9 @@ for robot-camera frames), the critics' minibatches independent (the paper's); Cn
 defaults (RobotCameraCNN, and the critics on bootstrap resamples of one shared minibatch:
 each distinct frame encoded once); the same with one encoder for actor and critics
 (``share_features_extractor=True``); both on the last 4 frames (``VecFrameStack``, the
-deployment profile's input); with the parameter-free PooledImageExtractor (a 12x16 thumbnail of the 64x48
+deployment profile's input); on 4 frames with privileged critics (``critic_obs_key="proximity"``:
+the critics an MLP on the proximity readings), with 1 and with 20 critic epochs (the deployment
+profile); with the parameter-free PooledImageExtractor (a 12x16 thumbnail of the 64x48
 frame); and with a 16x12 camera whose pixels are the features (the experiment's CPU profile).
 The bare env step rate (64x48) is printed as the baseline, and each rate as a fraction of it.
 """
@@ -36,6 +38,7 @@ SMALL_CNN = dict(net_arch=[100], features_extractor_class=RobotCameraCNN)
 # (camera resolution width x height, policy_kwargs, BDPI kwargs, frames stacked)
 INDEPENDENT = dict(critic_sampling="independent")
 SHARED = dict(net_arch=[100], share_features_extractor=True)
+PRIVILEGED = dict(critic_obs_key="proximity")
 ENCODERS = {
     "NatureCNN": ((64, 48), dict(net_arch=[100], features_extractor_class=NatureCNN), INDEPENDENT, 1),
     "RobotCameraCNN": ((64, 48), SMALL_CNN, INDEPENDENT, 1),
@@ -44,6 +47,15 @@ ENCODERS = {
     # The deployment profile's input: the last 4 frames (VecFrameStack, the zoo's frame_stack: 4)
     "CnnPolicy default, 4 stacked frames": ((64, 48), dict(net_arch=[100]), {}, 4),
     "CnnPolicy, 4 stacked frames, one shared encoder": ((64, 48), SHARED, {}, 4),
+    # Privileged critics (critic_obs_key): an MLP on the 8 proximity readings instead of a CNN;
+    # with the paper's proximity epochs (20) for them, the deployment profile's step
+    "CnnPolicy, 4 stacked frames, privileged critics": ((64, 48), dict(net_arch=[100]), PRIVILEGED, 4),
+    "CnnPolicy, 4 stacked frames, privileged critics, 20 epochs": (
+        (64, 48),
+        dict(net_arch=[100]),
+        dict(PRIVILEGED, critic_epochs=20),
+        4,
+    ),
     "PooledImageExtractor 12x16": ((64, 48), dict(SMALL_CNN, features_extractor_class=PooledImageExtractor), {}, 1),
     "16x12 camera, flattened": ((16, 12), dict(net_arch=[100], features_extractor_class=FlattenExtractor), {}, 1),
 }
@@ -73,7 +85,8 @@ def main() -> None:
         (width, height), policy_kwargs, kwargs, n_stack = ENCODERS[name]
         env = make_vec_env("EpuckCamera-v0", env_kwargs=dict(camera_width=width, camera_height=height))
         env = VecFrameStack(env, n_stack) if n_stack > 1 else env
-        model = BDPI("CnnPolicy", env, buffer_size=5000, policy_kwargs=policy_kwargs, seed=0, **PAPER_CAMERA, **kwargs)
+        settings = {**PAPER_CAMERA, **kwargs}
+        model = BDPI("CnnPolicy", env, buffer_size=5000, policy_kwargs=policy_kwargs, seed=0, **settings)
         model.learn(model.learning_starts + 10)  # fill the buffer past learning_starts
         start = time.perf_counter()
         model.learn(args.steps, reset_num_timesteps=False)

@@ -4,11 +4,12 @@
     python examples/transfer_demo.py --steps 10000 --advisor path/to/proximity_source.zip
 
 The learner sees only its last 4 64x48 camera images (``CAMERA_FRAME_STACK``, SB3's
-``VecFrameStack``), through CnnPolicy's defaults (a small CNN, critics on bootstrap resamples of
-one minibatch) and the deployment profile ``CAMERA_SETTINGS``. The
-advisor (by default the scripted Braitenberg controller of ``epuck_gym``; or any saved SB3 model
-trained on ``EpuckProximity-v0``) reads ``info["proximity"]``, the 8 proximity sensors the robot
-will not have once deployed. A second camera learner trains for the same steps without it.
+``VecFrameStack``), through CnnPolicy's defaults (a small CNN) and the deployment profile
+``CAMERA_SETTINGS``, whose critics read the proximity readings in the lab (privileged critics:
+only the actor is deployed). The advisor (by default the scripted Braitenberg controller of
+``epuck_gym``; or any saved SB3 model trained on ``EpuckProximity-v0``) reads
+``info["proximity"]``, the 8 proximity sensors the robot will not have once deployed. A second
+camera learner trains for the same steps without it, its critics on the camera too.
 Both are then deployed alone (greedy ``predict``, no advisor) from the same fixed start poses,
 beside their teacher (greedy, with its proximity sensors) and driving forward everywhere: the
 last lines say what transfer bought, and how far the student is from its teacher.
@@ -34,7 +35,7 @@ from sb3_bdpi.common.advisor import make_advisor
 from sb3_bdpi.common.wrappers import StackedFrames
 
 FORWARD = ACTION_NAMES.index("accelerate both")
-ADVICE = ("acting_advice", "learning_advice", "advised_episodes")  # what the learner without transfer leaves out
+ADVICE = ("acting_advice", "learning_advice", "advised_episodes", "critic_obs_key")  # what the learner alone leaves out
 
 
 class PrintProgress(BaseCallback):

@@ -1,11 +1,12 @@
 # The deployment profile: a camera-only e-puck that drives the room alone, learned in the lab
-# with transfer from a proximity-sensor advisor (acting and learning time). The same values as
-# sb3_bdpi.CAMERA_SETTINGS and CAMERA_FRAME_STACK. Evidence: docs/results.md, "Can the student
-# outgrow its teacher?": over 5 seeds, deployed alone (greedy, no advisor) on the 10 fixed start
-# poses it scores 227.4 +- 47.0 (271.4, 235.5, 191.6, 185.1, 253.2; 1 pose of 50 below 0), above
-# behaviour cloning (195.0 +- 66.3, 5 of 50) and DAgger (206.3 +- 41.8, 3 of 50) of the same
-# teacher, below the teacher itself (the controller: 276.4 greedy). The previous profile (one
-# frame, every episode advised, 15,000 steps) averaged 177 over six seeds, 3 poses below 0 on one.
+# with transfer from a proximity-sensor advisor (acting and learning time), its critics reading
+# the proximity readings (privileged critics: only the actor, on the camera, is deployed). The same
+# values as sb3_bdpi.CAMERA_SETTINGS and CAMERA_FRAME_STACK. Evidence: docs/results.md, "Can the
+# student outgrow its teacher?": over 5 test seeds (2-6), deployed alone (greedy, no advisor) on
+# the 10 fixed start poses it scores 262.6 +- 35.3 (236.0, 229.2, 273.9, 280.0, 293.9; no pose of
+# 50 below 0), above behaviour cloning (195.0 +- 66.3, 5 of 50) and DAgger (206.3 +- 41.8, 3 of 50)
+# of the same teacher, 5% below the teacher itself (the controller: 276.4 greedy, 264.9 sampled).
+# With critics on the frames (the previous profile) it scored 227.4 +- 47.0 (1 of 50 below 0).
 #   python -m sb3_bdpi.train --algo bdpi --env EpuckCamera-v0 --conf-file bdpi_camera_deploy
 #   python benchmarks/deployed_actions.py logs/bdpi/EpuckCamera-v0_1/EpuckCamera-v0.zip
 # Default advisor: the env package's scripted Braitenberg controller (276 deployed greedy on the
@@ -13,19 +14,18 @@
 # model: the experiment's final models deployed better than its best models, docs/results.md):
 #   -params advisor:"'logs/bdpi/EpuckProximity-v0_1/EpuckProximity-v0.zip'"
 EpuckCamera-v0:
-  # Budget: 10,000 steps (20 episodes), ~11 min beside another run on 2 cores (2026-12-24; up
-  # to 5x that on slower or busier days). Chosen on other poses (env seeds 2000-2009, seeds 0
-  # and 1): 210.8 at 10,000 against 209.4 at 15,000, so the cheaper one; seeds 2-4 were its test.
+  # Budget: 10,000 steps (20 episodes), 7-9 min beside another run on 2 cores (2026-12-24; up
+  # to 5x that on slower or busier days). Chosen with critics on the frames on other poses (env
+  # seeds 2000-2009, seeds 0 and 1): 210.8 at 10,000 against 209.4 at 15,000, the cheaper one.
   n_timesteps: 10000
   # The last 4 frames (the zoo stacks them with VecFrameStack): one frame does not show the
   # robot's motion (its wheel speeds), which decides whether to brake or turn near a wall. Seed
   # 12, selection poses, 10,000 steps: 171.7 stacked against 102.5 with one frame; the pose that
   # defeated every one-frame policy (-248 to -268) it drives from (223). Costs 0.55x the speed.
   frame_stack: 4
-  # CnnPolicy's defaults: RobotCameraCNN on the env's 64x48 frames, critic_sampling 'auto' ->
-  # 'bootstrap' (one minibatch, a bootstrap resample per critic): ~15-23 env steps/s at these
-  # settings on one frame (4 frames: 0.55x), against 1.2 with independent minibatches and 0.4
-  # with NatureCNN.
+  # CnnPolicy's defaults: RobotCameraCNN (the actor's) on the env's 64x48 frames, critic_sampling
+  # 'auto' -> 'bootstrap' (one minibatch, a bootstrap resample per critic: each frame through the
+  # actor's CNN once). Speed: docs/benchmarks.md, "Stacked camera frames".
   # Resolution: the env's default 64x48 RGB (no env_kwargs); 16x12 loses what a supervised probe
   # reads from 64x48 frames (69% against 77% of the controller's actions, docs/results.md).
   policy: 'CnnPolicy'
@@ -36,8 +36,16 @@ EpuckCamera-v0:
   # 1e-4 (100x the paper's camera rate): the paper's 1e-6 at 1 epoch moves the actor too little
   # within any CPU budget here (all 12 camera policies of the experiment drove forward everywhere).
   learning_rate: !!float 1e-4
-  # The paper's camera epochs: 1 per step for critics and actor.
-  critic_epochs: 1
+  # Privileged critics: the critics read the 8 proximity readings of info["proximity"] (an MLP)
+  # instead of the frames, since only the actor is deployed. With camera critics every critic's
+  # greedy action was "accelerate both" in every probe state (the proximity sources' critics
+  # turn or brake in 29-35% of them): they had learned nothing of the walls, and the student
+  # could only follow its teacher. On the selection poses (seeds 1 and 12, 10,000 steps): 182.2
+  # with 1 critic epoch, 220.9 with the paper's proximity epochs (20), against 170.8 for camera
+  # critics; their critics then turn in 17-24% of the probe states. 2x the speed of camera critics.
+  critic_obs_key: 'proximity'
+  critic_epochs: 20
+  # The paper's camera epochs for the actor: 1 per step.
   actor_epochs: 1
   # The paper's ensemble and minibatch.
   n_critics: 16

@@ -175,7 +175,8 @@ def test_profiles_differ_in_how_the_camera_learns_and_settings_in_their_transfer
         assert command[command.index("--conf-file") + 1] == "bdpi_camera_deploy"
         assert "--env-kwargs" not in command
     transfer = {name: _params(deploy[name]) for name in deploy if name != "proximity"}
-    assert transfer["camera"] == {"acting_advice": "False", "learning_advice": "0.0", "advisor": "None"}
+    alone = {"acting_advice": "False", "learning_advice": "0.0", "advisor": "None", "critic_obs_key": "None"}
+    assert transfer["camera"] == alone  # no advice, and no privileged critics
     assert transfer["camera_acting"] == {"acting_advice": "True", "learning_advice": "0.0", "advisor": repr(source)}
     assert transfer["camera_learning"]["acting_advice"] == "False"
     assert transfer["camera_both"] == {"acting_advice": "True", "learning_advice": "0.5", "advisor": repr(source)}

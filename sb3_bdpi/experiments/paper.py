@@ -185,8 +185,8 @@ def zoo_command(run: Run, steps: int, eval_freq: int, eval_episodes: int, quick:
         if setting.advised:
             source = Run(SETTINGS[0], run.seed, run.root).log_dir / profile.source_model
             params.append(f"advisor:{str(source)!r}")
-        else:
-            params.append("advisor:None")
+        else:  # the camera alone: no advisor, and critics that read the camera too
+            params += ["advisor:None", "critic_obs_key:None"]
     if quick:
         params += QUICK_PARAMS
     command = [

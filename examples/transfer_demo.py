@@ -1,6 +1,6 @@
 """Train a camera-only e-puck with and without a proximity-sensor advisor, then deploy both alone.
 
-    python examples/transfer_demo.py                    # 6.4 minutes alone on 2 CPU cores (2026-12-24)
+    python examples/transfer_demo.py                    # 7.7 minutes alone on 2 CPU cores (2026-12-24)
     python examples/transfer_demo.py --steps 10000 --advisor path/to/proximity_source.zip
 
 The learner sees only its last 4 64x48 camera images (``CAMERA_FRAME_STACK``, SB3's
@@ -36,6 +36,9 @@ from sb3_bdpi.common.wrappers import StackedFrames
 
 FORWARD = ACTION_NAMES.index("accelerate both")
 ADVICE = ("acting_advice", "learning_advice", "advised_episodes", "critic_obs_key")  # what the learner alone leaves out
+# ... and its critics read the frames with the paper's camera epochs: 20 through a CNN would
+# make each step many times dearer (its critics' 20 epochs are cheap on 8 proximity readings)
+ALONE = dict(critic_epochs=1)
 
 
 class PrintProgress(BaseCallback):
@@ -58,7 +61,8 @@ class PrintProgress(BaseCallback):
 
 
 def train(name: str, steps: int, seed: int, tensorboard_log: str | None, **advice) -> BDPI:
-    settings = dict(CAMERA_SETTINGS) if advice else {k: v for k, v in CAMERA_SETTINGS.items() if k not in ADVICE}
+    alone = {k: v for k, v in CAMERA_SETTINGS.items() if k not in ADVICE} | ALONE
+    settings = dict(CAMERA_SETTINGS) if advice else alone
     env = VecFrameStack(make_vec_env("EpuckCamera-v0", seed=seed), CAMERA_FRAME_STACK)
     model = BDPI("CnnPolicy", env, **settings, **advice, tensorboard_log=tensorboard_log, seed=seed)
     print(f"training the camera policy {name} ({steps} env steps):", flush=True)
@@ -68,7 +72,7 @@ def train(name: str, steps: int, seed: int, tensorboard_log: str | None, **advic
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=3000, help="training env steps per camera policy")
+    parser.add_argument("--steps", type=int, default=5000, help="training env steps per camera policy")
     parser.add_argument("--advisor", default="epuck_gym:BraitenbergController", help="advisor spec or .zip path")
     parser.add_argument("--poses", type=int, default=5, help="fixed start poses of the deployment (500 steps each)")
     parser.add_argument("--out", default="transfer_demo_camera.zip", help="where to save the advised camera policy")

@@ -13,6 +13,8 @@
 # 10 fixed poses), like the other camera configurations; a trained source instead (its final
 # model: the experiment's final models deployed better than its best models, docs/results.md):
 #   -params advisor:"'logs/bdpi/EpuckProximity-v0_1/EpuckProximity-v0.zip'"
+# (with the experiment's learned sources privileged critics deployed worse, 187.5 against 209.8
+# over seeds 0-2: add -params critic_obs_key:None critic_epochs:1 for critics on the frames)
 EpuckCamera-v0:
   # Budget: 10,000 steps (20 episodes), 7-9 min beside another run on 2 cores (2026-12-24; up
   # to 5x that on slower or busier days). Chosen with critics on the frames on other poses (env
@@ -37,12 +39,13 @@ EpuckCamera-v0:
   # within any CPU budget here (all 12 camera policies of the experiment drove forward everywhere).
   learning_rate: !!float 1e-4
   # Privileged critics: the critics read the 8 proximity readings of info["proximity"] (an MLP)
-  # instead of the frames, since only the actor is deployed. With camera critics every critic's
-  # greedy action was "accelerate both" in every probe state (the proximity sources' critics
-  # turn or brake in 29-35% of them): they had learned nothing of the walls, and the student
+  # instead of the frames, since only the actor is deployed. Camera critics' greedy action was
+  # "accelerate both" in 95-100% of the probe states (the proximity sources' critics turn or
+  # brake in 25-35% of them): they had learned nothing of the walls, and the student
   # could only follow its teacher. On the selection poses (seeds 1 and 12, 10,000 steps): 182.2
   # with 1 critic epoch, 220.9 with the paper's proximity epochs (20), against 170.8 for camera
-  # critics; their critics then turn in 17-24% of the probe states. 2x the speed of camera critics.
+  # critics; their critics then turn in 17-24% of the probe states. Test seeds 2-6, fixed poses:
+  # 262.6 (above). The step: 1.66-1.83x that of critics on the frames (bench_camera.py, alone).
   critic_obs_key: 'proximity'
   critic_epochs: 20
   # The paper's camera epochs for the actor: 1 per step.

@@ -175,11 +175,14 @@ def test_profiles_differ_in_how_the_camera_learns_and_settings_in_their_transfer
         assert command[command.index("--conf-file") + 1] == "bdpi_camera_deploy"
         assert "--env-kwargs" not in command
     transfer = {name: _params(deploy[name]) for name in deploy if name != "proximity"}
-    alone = {"acting_advice": "False", "learning_advice": "0.0", "advisor": "None", "critic_obs_key": "None"}
-    assert transfer["camera"] == alone  # no advice, and no privileged critics
-    assert transfer["camera_acting"] == {"acting_advice": "True", "learning_advice": "0.0", "advisor": repr(source)}
+    camera_critics = {"critic_obs_key": "None", "critic_epochs": "1"}  # every setting: critics on the frames
+    alone = {"acting_advice": "False", "learning_advice": "0.0", "advisor": "None"}
+    assert transfer["camera"] == {**camera_critics, **alone}
+    acting = {"acting_advice": "True", "learning_advice": "0.0", "advisor": repr(source)}
+    assert transfer["camera_acting"] == {**camera_critics, **acting}
     assert transfer["camera_learning"]["acting_advice"] == "False"
-    assert transfer["camera_both"] == {"acting_advice": "True", "learning_advice": "0.5", "advisor": repr(source)}
+    both = {"acting_advice": "True", "learning_advice": "0.5", "advisor": repr(source)}
+    assert transfer["camera_both"] == {**camera_critics, **both}
     assert _params(deploy["proximity"]) == {"critic_sampling": "'bootstrap'", "learning_rate": "'lin_1e-4'"}
     assert [r.label for r in runs][2:] == [
         "camera, acting time (tl 0)",

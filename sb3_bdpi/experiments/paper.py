@@ -89,6 +89,10 @@ PROFILES = {
         conf="bdpi_camera_deploy",
         source_params=("critic_sampling:'bootstrap'", "learning_rate:'lin_1e-4'"),
         source_model=f"{PROXIMITY}.zip",  # the zoo's final model
+        # Critics on the frames, as before the profile's privileged critics: advised by these
+        # learned sources, privileged critics deployed worse ("both", seeds 0-2: 207.7, 186.0,
+        # 168.8 against 230.9, 186.5, 211.9; docs/results.md), and results/paper was made so
+        camera_params=("critic_obs_key:None", "critic_epochs:1"),
     ),
     # The paper's values (learning rate 1e-6, tl 0.03 and 0.01) on 16x12 frames whose pixels are
     # each critic's features (an MLP): the project's first CPU profile

@@ -96,3 +96,14 @@ def test_dict_observations_keep_the_entry_too():
 
     model = BDPI("MultiInputPolicy", DictHiddenStateEnv(), critic_obs_key="t", **TINY).learn(30)
     np.testing.assert_array_equal(model.replay_buffer.critic_observations[:30, 0, 0], np.arange(30) % 7)
+
+
+def test_each_env_keeps_its_own_entries_when_episodes_end_at_different_steps():
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    env = DummyVecEnv([lambda: HiddenStateEnv(episode_length=7), lambda: HiddenStateEnv(episode_length=5)])
+    model = BDPI("MlpPolicy", env, critic_obs_key="t", **TINY).learn(40)  # 20 steps of each env
+    buffer = model.replay_buffer
+    for column, length in ((0, 7), (1, 5)):
+        np.testing.assert_array_equal(buffer.critic_observations[:20, column, 0], np.arange(20) % length)
+        np.testing.assert_array_equal(buffer.next_critic_observations[:20, column, 0], np.arange(20) % length + 1)

@@ -74,8 +74,8 @@ class BDPI(OffPolicyAlgorithm):
         Bootstrapped DQN shares one minibatch among its heads: each distinct observation is
         encoded once for all critics, N_c times fewer frames through a CNN, at the price of less
         independent critics (they share most of their samples). ``"auto"`` (the default):
-        ``"bootstrap"`` when the critics' features extractor has parameters (a CNN, where
-        encoding frames is most of the step), ``"independent"`` otherwise (MLPs on vectors)
+        ``"bootstrap"`` when the critics' or the actor's features extractor has parameters (a
+        CNN, where encoding frames is most of the step), ``"independent"`` otherwise (MLPs on vectors)
     :param n_critic_iterations: N_t, iterations of (swap Q^A and Q^B, compute the target, fit Q^A)
         per training epoch
     :param critic_alpha: alpha of the critic update (Eq. 1), how far the target of the taken action

@@ -18,6 +18,26 @@ import numpy as np
 from gymnasium import spaces
 
 
+def info_entries(infos: list[dict[str, Any]], key: str, reader: str, argument: str) -> np.ndarray:
+    """``info[key]`` of every info, stacked: (n, ...); a missing entry is named with the keys present.
+
+    :param reader: who reads it, for the error ("the advisor reads", "the critics read")
+    :param argument: the argument that names the key, for the error
+    """
+    for info in infos:
+        if key not in info:
+            raise KeyError(
+                f"{reader} info[{key!r}], but the env's info has no such entry "
+                f"(keys present: {sorted(info)}); set {argument} to one of them"
+            )
+    return np.stack([np.asarray(info[key]) for info in infos])
+
+
+def states_now(dones: np.ndarray, infos: list[dict[str, Any]], reset_infos: list[dict[str, Any]]) -> list[dict]:
+    """The infos of the states now acted in: a done env was reset, its info is in ``reset_infos``."""
+    return [reset_infos[i] if done else info for i, (done, info) in enumerate(zip(dones, infos))]
+
+
 class InfoObservations:
     """``info[key]`` of the states now acted in, one row per env.
 
@@ -30,13 +50,7 @@ class InfoObservations:
 
     def read(self, infos: list[dict[str, Any]]) -> np.ndarray:
         """``info[key]`` of every info, stacked: (n, ...) float32."""
-        for info in infos:
-            if self.key not in info:
-                raise KeyError(
-                    f"the critics read info[{self.key!r}], but the env's info has no such entry "
-                    f"(keys present: {sorted(info)}); set critic_obs_key to one of them"
-                )
-        return np.stack([np.asarray(info[self.key], dtype=np.float32) for info in infos])
+        return info_entries(infos, self.key, "the critics read", "critic_obs_key").astype(np.float32, copy=False)
 
     def space(self, infos: list[dict[str, Any]]) -> spaces.Box:
         """The Box the critics take, from the infos of one reset."""
@@ -54,7 +68,10 @@ class InfoObservations:
         env's last info is its final state's), then the states now acted in (a done env was reset)."""
         assert self.current is not None, "start() first"
         acted_in, reached = self.current, self.read(infos)
-        self.current = self.read([reset_infos[i] if done else info for i, (done, info) in enumerate(zip(dones, infos))])
+        self.current = reached.copy()  # the states reached, where the env did not restart
+        done = np.flatnonzero(dones)
+        if len(done):
+            self.current[done] = self.read([reset_infos[i] for i in done])
         return acted_in, reached
 
     def fits(self, n_envs: int) -> bool:

@@ -16,6 +16,7 @@ import torch as th
 
 from sb3_bdpi.bdpi.targets import policy_shaping
 from sb3_bdpi.common.advisor import anchored, check_advice, is_spec, make_advisor
+from sb3_bdpi.common.privileged import info_entries, states_now
 
 
 class Transfer:
@@ -63,13 +64,7 @@ class Transfer:
         assert self.n_actions is not None, "check_actions() first"
         if self.advise is None:
             return np.full((len(infos), self.n_actions), 1.0 / self.n_actions, dtype=np.float32)
-        for info in infos:
-            if self.obs_key not in info:
-                raise KeyError(
-                    f"the advisor reads info[{self.obs_key!r}], but the env's info has no such entry "
-                    f"(keys present: {sorted(info)}); set advisor_obs_key to one of them"
-                )
-        privileged = np.stack([np.asarray(info[self.obs_key]) for info in infos])
+        privileged = info_entries(infos, self.obs_key, "the advisor reads", "advisor_obs_key")
         return check_advice(self.advise(privileged), len(infos), self.n_actions)
 
     def start(self, reset_infos: list[dict[str, Any]]) -> None:
@@ -81,9 +76,7 @@ class Transfer:
         transitions) and advise the new ones (a done env was reset: its info is in ``reset_infos``)."""
         acted_in = self.last_advice
         assert acted_in is not None, "start() first"
-        self.last_advice = self.advice(
-            [reset_infos[i] if done else info for i, (done, info) in enumerate(zip(dones, infos))]
-        )
+        self.last_advice = self.advice(states_now(dones, infos, reset_infos))
         return acted_in
 
     def fits(self, n_envs: int) -> bool:

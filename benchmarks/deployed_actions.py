@@ -22,7 +22,10 @@ zoo's evaluation does. Each model gets, on the frame size it was trained on:
   how independent the critics stay, e.g. under ``critic_sampling="bootstrap"``);
 - "critics forward": the share of probe states where the critics' most common greedy action is
   "accelerate both" (the greedy controller's row gives its own share of that action, for scale:
-  critics that pick it where the controller turns have not learned what the walls cost).
+  critics that pick it where the controller turns have not learned what the walls cost);
+- "critics forward near walls": the same share over the probe states where the controller turns
+  or brakes (a wall or box is near): critics that would override the advice there with
+  "accelerate both" (+1 now, the wall later) would drive an actor they take over into walls.
 
 Baselines on the same poses, in the same run: the controller itself (sampled, and greedy: its
 most likely action) and "always accelerate both". A model trained with the zoo's ``frame_stack``
@@ -108,9 +111,12 @@ def action_columns(actions: np.ndarray, controller_actions: np.ndarray) -> dict[
     return columns
 
 
-def critics_columns(model: BDPI, obs: np.ndarray, proximity: np.ndarray | None = None) -> dict[str, float]:
+def critics_columns(
+    model: BDPI, obs: np.ndarray, proximity: np.ndarray | None = None, near_walls: np.ndarray | None = None
+) -> dict[str, float]:
     """How the critics' greedy actions (argmax of Q^A) spread over the ensemble and the probe
-    states; privileged critics (``critic_obs_key="proximity"``) read the states' ``proximity``."""
+    states; privileged critics (``critic_obs_key="proximity"``) read the states' ``proximity``.
+    ``near_walls``: a mask of the probe states where the controller turns or brakes."""
     policy = model.policy
     if model.critic_obs_key not in (None, "proximity"):
         return {}  # the probe states carry no other info entry
@@ -120,10 +126,13 @@ def critics_columns(model: BDPI, obs: np.ndarray, proximity: np.ndarray | None =
         greedy = policy.critic(policy.critic_features(batch, rows=rows)).argmax(dim=-1)  # (N_c, B)
     counts = th.nn.functional.one_hot(greedy, int(model.action_space.n)).sum(dim=0)  # (B, |A|)
     plurality = counts.argmax(dim=1)
-    return {
+    columns = {
         "critics agree": float((counts.max(dim=1).values / policy.n_critics).mean()),
         "critics forward": float((plurality == FORWARD).float().mean()),
     }
+    if near_walls is not None and near_walls.any():
+        columns["critics forward near walls"] = float((plurality[th.as_tensor(near_walls)] == FORWARD).float().mean())
+    return columns
 
 
 def baselines(controller: epuck_gym.BraitenbergController, seed: int) -> list[tuple[str, Callable]]:
@@ -196,10 +205,10 @@ def main() -> None:
         actions, _ = model.predict(seen, deterministic=True)
         row = {"model": label, "env": where} | return_columns(returns)
         row |= action_columns(np.asarray(actions), controller_actions)
-        rows.append(row | critics_columns(model, seen, proximity))
+        rows.append(row | critics_columns(model, seen, proximity, controller_actions != FORWARD))
         print(f"done: {label}", flush=True)
     columns = ["model", "env", "return", "min", *ACTION_NAMES, "turns or brakes", "agrees"]
-    columns += ["critics agree", "critics forward"]
+    columns += ["critics agree", "critics forward", "critics forward near walls"]
     poses = f"{args.poses} fixed start poses (env seeds {args.pose_seed}..)"
     print(f"\n{poses}, {args.steps} probe states (seed {args.seed})\n")
     print("| " + " | ".join(columns) + " |")

@@ -122,12 +122,23 @@ def test_critics_forward_feeds_privileged_critics_the_proximity_readings():
     env = gym.make("EpuckCamera-v0", camera_width=16, camera_height=12)
     model = BDPI("CnnPolicy", env, n_critics=2, critic_obs_key="proximity", seed=0)
     frames, proximity = deployed_actions.probe_states(
-        "EpuckCamera-v0", (("camera_height", 12), ("camera_width", 16)), 20, 0
+        "EpuckCamera-v0", (("camera_height", 12), ("camera_width", 16)), 300, 0
     )
     assert model.policy.critic.features_extractor.features_dim == proximity.shape[1]  # the 8 readings, not frames
     with th.no_grad():
         model.policy.critic.q_a.layers[-1].bias[:, deployed_actions.FORWARD] += 1e3
     assert deployed_actions.critics_columns(model, frames, proximity)["critics forward"] == 1.0
+    hidden, out = model.policy.critic.q_a.layers
+    with th.no_grad():  # Q(forward) = 1 - 10 tanh(100 x front-right reading): forward only where it reads nothing
+        for layer in (hidden, out):
+            layer.weight.zero_(), layer.bias.zero_()
+        hidden.weight[:, 0, 0] = 100.0
+        out.weight[:, deployed_actions.FORWARD, 0] = -10.0
+        out.bias[:, deployed_actions.FORWARD] = 1.0
+    near = proximity[:, 0] > 0.1
+    assert near.any() and (proximity[:, 0] == 0).any()
+    shares = deployed_actions.critics_columns(model, frames, proximity, near)
+    assert shares["critics forward near walls"] == 0.0 < shares["critics forward"]
 
 
 def test_the_gif_records_the_teacher_from_the_same_pose_as_the_env_renders_it():

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-COLUMNS = ("return", "turns or brakes", "agrees", "critics agree", "critics forward")
+COLUMNS = ("return", "turns or brakes", "agrees", "critics agree", "critics forward", "critics forward near walls")
 
 
 def interval(values: list[float], digits: int = 2) -> str:
@@ -51,7 +51,7 @@ def main() -> None:
     print("| policy, deployed alone | seeds | " + " | ".join(COLUMNS) + " | poses below 0 | per seed |")
     print("|---|---:|" + "---:|" * len(COLUMNS) + "---:|---|")
     for name, rows in groups.items():
-        # a column older files lack (critics forward), or a baseline's "–": over the rows that have it
+        # a column older files lack (critics forward, near walls), or a baseline's "–": over the rows that have it
         cells = [interval(measured) if (measured := [float(r[c]) for r in rows if r.get(c)]) else "–" for c in COLUMNS]
         below, poses = below_zero(rows)
         per_seed = ", ".join(f"{float(r['return']):.1f}" for r in rows)

@@ -66,7 +66,11 @@ EpuckCamera-v0:
   acting_advice: True
   # tl, measured on seed 0 at 15,000 steps, deployed greedy on 10 fixed poses (always forward
   # 44.1): tl 0.01 (the paper's) 44.1, it drives forward everywhere; tl 0.3: 179.9; tl 0.5: 201.2
-  # (seeds 1 and 2 at tl 0.5: 222.8 and 222.1). Larger values were not measured.
+  # (seeds 1 and 2 at tl 0.5: 222.8 and 222.1). Larger values were not measured. Any tl above
+  # 0.053 (= lambda / (1 - lambda)) keeps the controller's action greedy wherever the critics
+  # disagree (docs/transfer.md); with privileged critics, selection poses, seeds 1 and 12: tl 0.03
+  # 177.3 at 15,000 steps, tl fading 0.5 -> 0.125 over 15,000 steps 236.7 there but 229.0 on the
+  # test seeds 2-6 (3 of 50 poses below 0), a longer budget at 0.5 (20,000 steps) 209.0.
   learning_advice: 0.5
   # Half the episodes (drawn at each episode's start) act without advice, so that the buffer
   # holds the student's own mistakes near walls, as DAgger's does. Seed 12 (where the

@@ -63,7 +63,6 @@ def test_actor_target_with_learning_time_advice():
     np.testing.assert_allclose(actor_target(pi, q, 0.05, advice, 0.0).numpy(), [[[0.475, 0.525]]], rtol=1e-6)
 
 
-
 @pytest.mark.parametrize("tl, critics_win", [(0.5, False), (0.06, False), (0.04, True), (0.01, True)])
 def test_one_action_advice_keeps_the_last_word_above_tl_lambda_over_one_minus_lambda(tl, critics_win):
     """docs/transfer.md, "Who has the last word": repeated targets reach (B adv + C greedy) / (B + C),
@@ -76,6 +75,7 @@ def test_one_action_advice_keeps_the_last_word_above_tl_lambda_over_one_minus_la
     b, c = 0.95 * tl, 0.05
     np.testing.assert_allclose(pi[0, 0, :2].numpy(), [c / (b + c), b / (b + c)], atol=1e-4)
     assert (pi[0, 0].argmax().item() == 0) == critics_win
+
 
 def test_policy_shaping_and_disjoint_support():
     pi = th.tensor([[0.2, 0.8, 0.0], [0.5, 0.5, 0.0]])

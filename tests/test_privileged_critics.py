@@ -7,6 +7,7 @@ import torch as th
 from gymnasium import spaces
 
 from sb3_bdpi import BDPI
+from sb3_bdpi.common.advisor import load_policy
 
 TINY = dict(n_critics=4, batch_size=16, learning_starts=16, critic_epochs=1, actor_epochs=1, seed=0)
 
@@ -33,6 +34,13 @@ class HiddenStateEnv(gym.Env):
         reward = float(action == self.state)
         self.t, self.state = self.t + 1, int(self.np_random.integers(2))
         return np.zeros(3, np.float32), reward, False, self.t >= self.episode_length, self._info()
+
+
+class SourceObservationEnv(HiddenStateEnv):
+    """HiddenStateEnv whose ``info["source"]`` is what a source trained on its observation reads."""
+
+    def _info(self):
+        return {**super()._info(), "source": np.zeros(3, np.float32)}
 
 
 def test_each_transition_keeps_the_entry_of_its_state_and_of_the_state_it_reached():
@@ -64,6 +72,21 @@ def test_a_saved_model_keeps_what_its_critics_read_and_deploys_without_an_env(tm
     loaded.set_env(HiddenStateEnv())
     loaded.learn(20)  # the buffer of the loaded model stores the entry again
     assert loaded.replay_buffer.critic_observations[:20, 0].sum(axis=-1).tolist() == [1.0] * 20
+
+
+def test_a_model_with_privileged_critics_advises_another_learner(tmp_path):
+    # A learned source trained with privileged critics (the paper experiment's) must load as an advisor
+    source = BDPI("MlpPolicy", HiddenStateEnv(), critic_obs_key="state", **TINY).learn(40)
+    source.save(tmp_path / "source.zip")
+    advisor = load_policy(str(tmp_path / "source.zip"))
+    observations = th.zeros(2, 3)
+    with th.no_grad():
+        expected = source.policy.action_probabilities(observations)
+    th.testing.assert_close(advisor.action_probabilities(observations), expected)
+    student = BDPI("MlpPolicy", SourceObservationEnv(), advisor=str(tmp_path / "source.zip"), advisor_obs_key="source", **TINY)
+    student.learn(20)
+    stored = student.replay_buffer.advice[:20, 0]  # pi_src of each state: the source's, for its blank observation
+    np.testing.assert_allclose(stored, np.tile(expected[0].numpy(), (20, 1)), rtol=1e-5)
 
 
 def test_a_missing_info_entry_is_named_with_the_ones_present():

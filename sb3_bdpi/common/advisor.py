@@ -115,6 +115,8 @@ def load_policy(path: str, device: str | th.device = "cpu") -> BasePolicy:
     policy_kwargs = dict(data.get("policy_kwargs") or {})
     if "n_critics" in data and "n_critics" not in policy_kwargs:  # BDPI keeps it out of policy_kwargs
         policy_kwargs["n_critics"] = data["n_critics"]
+    if data.get("critic_observation_space") is not None:  # privileged critics: their input's shape
+        policy_kwargs["critic_observation_space"] = data["critic_observation_space"]
     policy = data["policy_class"](data["observation_space"], data["action_space"], lambda _: 0.0, **policy_kwargs)
     policy.load_state_dict(params["policy"])
     return policy.to(device).eval()

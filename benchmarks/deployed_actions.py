@@ -23,6 +23,8 @@ zoo's evaluation does. Each model gets, on the frame size it was trained on:
 - "critics forward": the share of probe states where the critics' most common greedy action is
   "accelerate both" (the greedy controller's row gives its own share of that action, for scale:
   critics that pick it where the controller turns have not learned what the walls cost);
+  privileged critics read the probe state's ``info`` entry (``proximity`` or
+  ``proximity_and_wheels``);
 - "critics forward near walls": the same share over the probe states where the controller turns
   or brakes (a wall or box is near): critics that would override the advice there with
   "accelerate both" (+1 now, the wall later) would drive an actor they take over into walls.
@@ -93,9 +95,13 @@ def stack_probe_frames(frames: np.ndarray, n: int) -> np.ndarray:
 
 
 @functools.cache
-def probe_states(env_id: str, frozen_kwargs: tuple, steps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Observations and proximity activations of controller-driven episodes, once per frame size."""
-    return controller_states(env_id, steps, seed, RANDOM_SHARE, **dict(frozen_kwargs))
+def probe_states(env_id: str, frozen_kwargs: tuple, steps: int, seed: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Observations of controller-driven episodes, once per frame size, and their ``info``
+    entries that privileged critics may read: ``proximity`` and ``proximity_and_wheels``."""
+    obs, readings_and_wheels = controller_states(
+        env_id, steps, seed, RANDOM_SHARE, info_key="proximity_and_wheels", **dict(frozen_kwargs)
+    )
+    return obs, {"proximity": readings_and_wheels[:, :N_RAYS], "proximity_and_wheels": readings_and_wheels}
 
 
 def return_columns(returns: np.ndarray) -> dict[str, float | str]:
@@ -112,16 +118,18 @@ def action_columns(actions: np.ndarray, controller_actions: np.ndarray) -> dict[
 
 
 def critics_columns(
-    model: BDPI, obs: np.ndarray, proximity: np.ndarray | None = None, near_walls: np.ndarray | None = None
+    model: BDPI, obs: np.ndarray, entries: dict[str, np.ndarray] | None = None, near_walls: np.ndarray | None = None
 ) -> dict[str, float]:
     """How the critics' greedy actions (argmax of Q^A) spread over the ensemble and the probe
-    states; privileged critics (``critic_obs_key="proximity"``) read the states' ``proximity``.
-    ``near_walls``: a mask of the probe states where the controller turns or brakes."""
+    states; privileged critics (``critic_obs_key``) read the states' info entry of that name
+    (``entries``, from ``probe_states``). ``near_walls``: a mask of the probe states where the
+    controller turns or brakes."""
     policy = model.policy
-    if model.critic_obs_key not in (None, "proximity"):
-        return {}  # the probe states carry no other info entry
+    key = model.critic_obs_key
+    if key is not None and key not in (entries or {}):
+        return {}  # the probe states carry no such info entry
     with th.no_grad():
-        batch = policy.obs_to_tensor(obs)[0] if model.critic_obs_key is None else th.as_tensor(proximity)
+        batch = policy.obs_to_tensor(obs)[0] if key is None else th.as_tensor(entries[key])
         rows = th.arange(len(obs)).expand(policy.n_critics, -1)
         greedy = policy.critic(policy.critic_features(batch, rows=rows)).argmax(dim=-1)  # (N_c, B)
     counts = th.nn.functional.one_hot(greedy, int(model.action_space.n)).sum(dim=0)  # (B, |A|)
@@ -180,8 +188,8 @@ def main() -> None:
         model = BDPI.load(path, device="cpu")
         env_id, kwargs = env_kwargs(model)
         key = (env_id, tuple(sorted(kwargs.items())))
-        obs, proximity = probe_states(*key, args.steps, args.seed)
-        controller_actions = controller(proximity).argmax(axis=1)
+        obs, entries = probe_states(*key, args.steps, args.seed)
+        controller_actions = controller(entries["proximity"]).argmax(axis=1)
         where = f"{env_id} {kwargs.get('camera_width', '')}x{kwargs.get('camera_height', '')}".rstrip(" x")
         where += " + wheel speeds" if kwargs.get("observe_wheel_speeds") else ""
         where += f", {stacked_frames(model)} frames stacked" if stacked_frames(model) > 1 else ""
@@ -205,7 +213,7 @@ def main() -> None:
         actions, _ = model.predict(seen, deterministic=True)
         row = {"model": label, "env": where} | return_columns(returns)
         row |= action_columns(np.asarray(actions), controller_actions)
-        rows.append(row | critics_columns(model, seen, proximity, controller_actions != FORWARD))
+        rows.append(row | critics_columns(model, seen, entries, controller_actions != FORWARD))
         print(f"done: {label}", flush=True)
     columns = ["model", "env", "return", "min", *ACTION_NAMES, "turns or brakes", "agrees"]
     columns += ["critics agree", "critics forward", "critics forward near walls"]

@@ -121,13 +121,14 @@ def test_critics_forward_feeds_privileged_critics_the_proximity_readings():
     deployed_actions = benchmark_module("deployed_actions")
     env = gym.make("EpuckCamera-v0", camera_width=16, camera_height=12)
     model = BDPI("CnnPolicy", env, n_critics=2, critic_obs_key="proximity", seed=0)
-    frames, proximity = deployed_actions.probe_states(
+    frames, entries = deployed_actions.probe_states(
         "EpuckCamera-v0", (("camera_height", 12), ("camera_width", 16)), 300, 0
     )
+    proximity = entries["proximity"]
     assert model.policy.critic.features_extractor.features_dim == proximity.shape[1]  # the 8 readings, not frames
     with th.no_grad():
         model.policy.critic.q_a.layers[-1].bias[:, deployed_actions.FORWARD] += 1e3
-    assert deployed_actions.critics_columns(model, frames, proximity)["critics forward"] == 1.0
+    assert deployed_actions.critics_columns(model, frames, entries)["critics forward"] == 1.0
     hidden, out = model.policy.critic.q_a.layers
     with th.no_grad():  # Q(forward) = 1 - 10 tanh(100 x front-right reading): forward only where it reads nothing
         for layer in (hidden, out):
@@ -137,8 +138,30 @@ def test_critics_forward_feeds_privileged_critics_the_proximity_readings():
         out.bias[:, deployed_actions.FORWARD] = 1.0
     near = proximity[:, 0] > 0.1
     assert near.any() and (proximity[:, 0] == 0).any()
-    shares = deployed_actions.critics_columns(model, frames, proximity, near)
+    shares = deployed_actions.critics_columns(model, frames, entries, near)
     assert shares["critics forward near walls"] == 0.0 < shares["critics forward"]
+
+
+def test_critics_that_read_the_wheel_speeds_get_them_in_the_probe_states():
+    deployed_actions = benchmark_module("deployed_actions")
+    env = gym.make("EpuckCamera-v0", camera_width=16, camera_height=12)
+    model = BDPI("CnnPolicy", env, n_critics=2, critic_obs_key="proximity_and_wheels", seed=0)
+    frames, entries = deployed_actions.probe_states(
+        "EpuckCamera-v0", (("camera_height", 12), ("camera_width", 16)), 300, 0
+    )
+    wheels = entries["proximity_and_wheels"][:, deployed_actions.N_RAYS :]
+    np.testing.assert_array_equal(entries["proximity_and_wheels"][:, : deployed_actions.N_RAYS], entries["proximity"])
+    hidden, out = model.policy.critic.q_a.layers
+    with th.no_grad():  # Q(forward) = 1 - 10 tanh(100 x left wheel speed): forward where that wheel stands or backs
+        for layer in (hidden, out):
+            layer.weight.zero_(), layer.bias.zero_()
+        hidden.weight[:, 0, deployed_actions.N_RAYS] = 100.0
+        out.weight[:, deployed_actions.FORWARD, 0] = -10.0
+        out.bias[:, deployed_actions.FORWARD] = 1.0
+    forward = 1 - 10 * np.tanh(100 * wheels[:, 0]) > 0  # where this critic prefers "accelerate both"
+    assert forward.any() and not forward.all()
+    shares = deployed_actions.critics_columns(model, frames, entries)
+    assert shares["critics forward"] == pytest.approx(float(np.mean(forward)))
 
 
 def test_the_gif_records_the_teacher_from_the_same_pose_as_the_env_renders_it():

@@ -39,3 +39,10 @@ def test_controller_states_follow_the_controller_or_random_actions():
     np.testing.assert_array_equal(obs, same)
     other, _ = controller_states("EpuckCamera-v0", 40, seed=1, random_share=1.0, camera_width=16, camera_height=12)
     assert not np.array_equal(obs, other)
+    # Another info entry of the same states: the readings and the wheel speeds
+    same, joined = controller_states("EpuckProximity-v0", 40, seed=1, info_key="proximity_and_wheels")
+    readings, proximity = controller_states("EpuckProximity-v0", 40, seed=1)
+    np.testing.assert_array_equal(same, readings)
+    assert joined.shape == (40, 10)
+    np.testing.assert_array_equal(joined[:, :8], proximity)
+    assert np.abs(joined[:, 8:]).max() > 0  # the wheels turn

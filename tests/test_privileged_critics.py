@@ -83,7 +83,8 @@ def test_a_model_with_privileged_critics_advises_another_learner(tmp_path):
     with th.no_grad():
         expected = source.policy.action_probabilities(observations)
     th.testing.assert_close(advisor.action_probabilities(observations), expected)
-    student = BDPI("MlpPolicy", SourceObservationEnv(), advisor=str(tmp_path / "source.zip"), advisor_obs_key="source", **TINY)
+    advised = dict(advisor=str(tmp_path / "source.zip"), advisor_obs_key="source")
+    student = BDPI("MlpPolicy", SourceObservationEnv(), **advised, **TINY)
     student.learn(20)
     stored = student.replay_buffer.advice[:20, 0]  # pi_src of each state: the source's, for its blank observation
     np.testing.assert_allclose(stored, np.tile(expected[0].numpy(), (20, 1)), rtol=1e-5)

@@ -63,13 +63,14 @@ def evaluate_fixed_poses(
 
 
 def controller_states(
-    env: str, steps: int, seed: int = 0, random_share: float = 0.0, **env_kwargs: Any
+    env: str, steps: int, seed: int = 0, random_share: float = 0.0, info_key: str = "proximity", **env_kwargs: Any
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Observations and ``info["proximity"]`` along episodes driven by the BraitenbergController.
+    """Observations and ``info[info_key]`` along episodes driven by the BraitenbergController.
 
     Actions are sampled from the controller's probabilities, or uniformly with probability
     ``random_share`` (so that the robot also meets walls head-on). Used for probe states and
     imitation datasets: whatever observes the room, the controller's labels come from proximity.
+    ``info_key="proximity_and_wheels"`` also records the wheel speeds (the same states).
     """
     from epuck_gym.controller import BraitenbergController
 
@@ -81,7 +82,7 @@ def controller_states(
     obs, info = environment.reset(seed=seed)
     for _ in range(steps):
         observations.append(obs)
-        proximity.append(info["proximity"])
+        proximity.append(info[info_key])
         random_action = rng.random() < random_share
         action = int(rng.integers(n_actions)) if random_action else controller.predict(info["proximity"], rng)
         obs, _, terminated, truncated, info = environment.step(action)

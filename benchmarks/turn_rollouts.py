@@ -1,0 +1,142 @@
+"""Is "accelerate both" worse than the controller's turn where the controller turns? Rollouts.
+
+Usage: python benchmarks/turn_rollouts.py [--episodes 10] [--branches 20] [--horizon 100] [--seed 0]
+       [LABEL=ZIP ...]  # BDPI models whose critics read info["proximity"] or info["proximity_and_wheels"]
+
+``deployed_actions.py``'s "critics forward near walls" counts the probe states where the
+controller turns or brakes and the critics would press on. That is an error only where pressing
+on is worse. This script checks it by the env itself: it drives ``EpuckProximity-v0`` with the
+sampled BraitenbergController (10% uniformly random actions, as the probe states), picks
+``--branches`` states per episode where the greedy controller turns or brakes, and from each
+replays the episode to that state (a seeded reset and the same actions give the same
+trajectory) and compares two branches over ``--horizon`` steps, both followed by the greedy
+controller: its own action first, or "accelerate both" first. It prints the share of those
+states where "accelerate both" first returns at least as much (discounted with gamma 0.99,
+the critics' return, and undiscounted), and the mean differences. For each model given, whose
+critics read an ``info`` entry of those states (privileged critics, ``critic_obs_key``), it
+prints how often the critics' most common greedy action is "accelerate both" there, and how
+often that choice (pressing on or not) is the one the rollouts found at least as good.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+import epuck_gym
+from epuck_gym.controller import ACCELERATE_BOTH
+from sb3_bdpi import BDPI
+
+RANDOM_SHARE = 0.1  # as deployed_actions.py's probe states
+GAMMA = 0.99  # the critics' discount
+N_RAYS = 8  # a proximity model observes the 8 readings
+
+
+def episode_actions(env: gym.Env, controller, seed: int, rng: np.random.Generator) -> tuple[list[int], list[bool]]:
+    """The actions of one probe episode, and whether the greedy controller turns or brakes at each step."""
+    obs, info = env.reset(seed=seed)
+    actions, turns, done = [], [], False
+    while not done:
+        turns.append(int(controller.predict(info["proximity"])) != ACCELERATE_BOTH)
+        random_action = rng.random() < RANDOM_SHARE
+        action = (
+            int(rng.integers(env.action_space.n)) if random_action else int(controller.predict(info["proximity"], rng))
+        )
+        actions.append(action)
+        obs, _, terminated, truncated, info = env.step(action)
+        done = terminated or truncated
+    return actions, turns
+
+
+def branch_return(
+    env: gym.Env, controller, seed: int, prefix: list[int], first: int, horizon: int
+) -> tuple[float, float]:
+    """Discounted and plain return of ``first`` then the greedy controller, from the state ``prefix`` reaches."""
+    _, info = env.reset(seed=seed)
+    for action in prefix:
+        _, _, _, _, info = env.step(action)
+    discounted, total, action = 0.0, 0.0, first
+    for t in range(horizon):
+        _, reward, terminated, truncated, info = env.step(action)
+        discounted += GAMMA**t * float(reward)
+        total += float(reward)
+        if terminated or truncated:
+            break
+        action = int(controller.predict(info["proximity"]))
+    return discounted, total
+
+
+def critics_input(model: BDPI) -> str | None:
+    """The info entry the model's critics read: its ``critic_obs_key``, or for a proximity model
+    whose critics read its observation, ``proximity``."""
+    if model.critic_obs_key is None and model.observation_space.shape == (N_RAYS,):
+        return "proximity"
+    return model.critic_obs_key
+
+
+def critics_press_on(model: BDPI, entries: dict[str, np.ndarray]) -> np.ndarray:
+    """Whether the critics' most common greedy action (argmax of Q^A) is "accelerate both", per state."""
+    policy = model.policy
+    with th.no_grad():
+        batch = th.as_tensor(entries[critics_input(model)])
+        rows = th.arange(len(batch)).expand(policy.n_critics, -1)
+        greedy = policy.critic(policy.critic_features(batch, rows=rows)).argmax(dim=-1)  # (N_c, B)
+    counts = th.nn.functional.one_hot(greedy, int(model.action_space.n)).sum(dim=0)
+    return (counts.argmax(dim=1) == ACCELERATE_BOTH).numpy()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--branches", type=int, default=20, help="turning states per episode")
+    parser.add_argument("--horizon", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("models", nargs="*", help="LABEL=ZIP: BDPI models with privileged critics")
+    args = parser.parse_args()
+    models = [(m.split("=", 1) if "=" in m else (m, m)) for m in args.models]
+    env = gym.make("EpuckProximity-v0")
+    controller = epuck_gym.BraitenbergController()
+    rng = np.random.default_rng(args.seed)
+    gains = []  # (discounted, plain) return of "accelerate both" first minus the controller's action first
+    entries: dict[str, list] = {"proximity": [], "proximity_and_wheels": []}  # what critics may read there
+    for episode in range(args.episodes):
+        seed = args.seed + episode
+        actions, turns = episode_actions(env, controller, seed, rng)
+        where = np.flatnonzero(turns[: len(turns) - args.horizon])
+        for t in rng.choice(where, size=min(args.branches, len(where)), replace=False):
+            _, info = env.reset(seed=seed)  # the controller's own action in that state
+            for action in actions[:t]:
+                _, _, _, _, info = env.step(action)
+            own = int(controller.predict(info["proximity"]))
+            for key in entries:
+                entries[key].append(info[key])
+            forward = branch_return(env, controller, seed, actions[:t], ACCELERATE_BOTH, args.horizon)
+            turning = branch_return(env, controller, seed, actions[:t], own, args.horizon)
+            gains.append(np.subtract(forward, turning))
+    gains = np.asarray(gains)
+    print(f"{len(gains)} states where the greedy controller turns or brakes, horizon {args.horizon}")
+    print(
+        f'"accelerate both" first at least as good: {np.mean(gains[:, 0] >= 0):.2f} (discounted, gamma {GAMMA}), '
+        f"{np.mean(gains[:, 1] >= 0):.2f} (plain return)"
+    )
+    print(f"mean gain: {gains[:, 0].mean():+.2f} discounted, {gains[:, 1].mean():+.2f} plain")
+    better = gains[:, 0] >= 0
+    states = {key: np.asarray(value, dtype=np.float32) for key, value in entries.items()}
+    for label, path in models:
+        model = BDPI.load(path, device="cpu")
+        if critics_input(model) not in states:
+            print(f"{label}: its critics read the camera frames, not an info entry of these states")
+            continue
+        press_on = critics_press_on(model, states)
+        print(
+            f"{label}: critics press on in {press_on.mean():.2f}; right about it in {np.mean(press_on == better):.2f} "
+            f"(press on where it is at least as good: {press_on[better].mean():.2f}, where it is worse: "
+            f"{press_on[~better].mean():.2f})"
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -206,3 +206,21 @@ def test_deployment_table_groups_seeds_over_files_and_keeps_one_pose_set(tmp_pat
     assert "| 2 |" in student and "150.00 ±" in student and "1 of 4" in student  # the selection row left out
     assert sum(line.startswith("| teacher |") for line in table.splitlines()) == 2  # once, and its per-pose row
     assert any(line.startswith("| DAgger | 1 |") for line in table.splitlines())
+
+
+def test_turn_rollouts_replay_the_same_state_and_ask_the_critics_that_read_it():
+    turn_rollouts = benchmark_module("turn_rollouts")
+    env = gym.make("EpuckProximity-v0")
+    controller = epuck_gym.BraitenbergController()
+    actions, turns = turn_rollouts.episode_actions(env, controller, seed=3, rng=np.random.default_rng(0))
+    assert len(actions) == len(turns) == 500 and any(turns) and not all(turns)
+    t = int(np.flatnonzero(turns)[0])
+    first = turn_rollouts.branch_return(env, controller, 3, actions[:t], turn_rollouts.ACCELERATE_BOTH, 20)
+    again = turn_rollouts.branch_return(env, controller, 3, actions[:t], turn_rollouts.ACCELERATE_BOTH, 20)
+    assert first == again  # a seeded reset and the same actions reach the same state
+    source = BDPI("MlpPolicy", env, n_critics=2, seed=0)
+    assert turn_rollouts.critics_input(source) == "proximity"  # a proximity model's critics read the readings
+    with th.no_grad():
+        source.policy.critic.q_a.layers[-1].bias[:, turn_rollouts.ACCELERATE_BOTH] += 1e3
+    states = {"proximity": np.zeros((4, 8), np.float32)}
+    assert turn_rollouts.critics_press_on(source, states).all()

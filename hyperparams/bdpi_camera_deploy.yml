@@ -4,8 +4,9 @@
 # values as sb3_bdpi.CAMERA_SETTINGS and CAMERA_FRAME_STACK. Evidence: docs/results.md, "Can the
 # student outgrow its teacher?": over 5 test seeds (2-6), deployed alone (greedy, no advisor) on
 # the 10 fixed start poses it scores 262.6 +- 35.3 (236.0, 229.2, 273.9, 280.0, 293.9; no pose of
-# 50 below 0), above behaviour cloning (195.0 +- 66.3, 5 of 50) and DAgger (206.3 +- 41.8, 3 of 50)
-# of the same teacher, 5% below the teacher itself (the controller: 276.4 greedy, 264.9 sampled).
+# 50 below 0), above behaviour cloning (208.9 +- 56.0, 3 of 50) and DAgger (231.1 +- 30.0, 1 of 50)
+# of the same teacher, 5% below the teacher itself (the controller: 276.4 greedy, 264.9 sampled);
+# on 20 unseen poses (env seeds 3000-3019) 233.0 +- 17.2, 2 of 100 below 0.
 # With critics on the frames (the previous profile) it scored 227.4 +- 47.0 (1 of 50 below 0).
 #   python -m sb3_bdpi.train --algo bdpi --env EpuckCamera-v0 --conf-file bdpi_camera_deploy
 #   python benchmarks/deployed_actions.py logs/bdpi/EpuckCamera-v0_1/EpuckCamera-v0.zip

@@ -117,13 +117,19 @@ def test_critics_forward_reads_the_critics_greedy_action():
     assert deployed_actions.critics_columns(model, frames)["critics forward"] == 0.0
 
 
-def test_critics_forward_feeds_privileged_critics_the_proximity_readings():
+def privileged_camera_model(critic_obs_key: str):
+    """deployed_actions, a small camera BDPI whose critics read ``critic_obs_key``, and probe states."""
     deployed_actions = benchmark_module("deployed_actions")
     env = gym.make("EpuckCamera-v0", camera_width=16, camera_height=12)
-    model = BDPI("CnnPolicy", env, n_critics=2, critic_obs_key="proximity", seed=0)
+    model = BDPI("CnnPolicy", env, n_critics=2, critic_obs_key=critic_obs_key, seed=0)
     frames, entries = deployed_actions.probe_states(
         "EpuckCamera-v0", (("camera_height", 12), ("camera_width", 16)), 300, 0
     )
+    return deployed_actions, model, frames, entries
+
+
+def test_critics_forward_feeds_privileged_critics_the_proximity_readings():
+    deployed_actions, model, frames, entries = privileged_camera_model("proximity")
     proximity = entries["proximity"]
     assert model.policy.critic.features_extractor.features_dim == proximity.shape[1]  # the 8 readings, not frames
     with th.no_grad():
@@ -143,12 +149,7 @@ def test_critics_forward_feeds_privileged_critics_the_proximity_readings():
 
 
 def test_critics_that_read_the_wheel_speeds_get_them_in_the_probe_states():
-    deployed_actions = benchmark_module("deployed_actions")
-    env = gym.make("EpuckCamera-v0", camera_width=16, camera_height=12)
-    model = BDPI("CnnPolicy", env, n_critics=2, critic_obs_key="proximity_and_wheels", seed=0)
-    frames, entries = deployed_actions.probe_states(
-        "EpuckCamera-v0", (("camera_height", 12), ("camera_width", 16)), 300, 0
-    )
+    deployed_actions, model, frames, entries = privileged_camera_model("proximity_and_wheels")
     wheels = entries["proximity_and_wheels"][:, deployed_actions.N_RAYS :]
     np.testing.assert_array_equal(entries["proximity_and_wheels"][:, : deployed_actions.N_RAYS], entries["proximity"])
     hidden, out = model.policy.critic.q_a.layers

@@ -46,3 +46,5 @@ def test_controller_states_follow_the_controller_or_random_actions():
     assert joined.shape == (40, 10)
     np.testing.assert_array_equal(joined[:, :8], proximity)
     assert np.abs(joined[:, 8:]).max() > 0  # the wheels turn
+    with pytest.raises(KeyError, match=r"info_key='wheels'.*'proximity_and_wheels'"):
+        controller_states("EpuckProximity-v0", 5, info_key="wheels")

@@ -80,6 +80,9 @@ def controller_states(
     n_actions = int(environment.action_space.n)
     observations, proximity = [], []
     obs, info = environment.reset(seed=seed)
+    if info_key not in info:
+        environment.close()
+        raise KeyError(f"info_key={info_key!r} is not an info entry of {env}: it has {sorted(info)}")
     for _ in range(steps):
         observations.append(obs)
         proximity.append(info[info_key])

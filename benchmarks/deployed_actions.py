@@ -117,6 +117,17 @@ def action_columns(actions: np.ndarray, controller_actions: np.ndarray) -> dict[
     return columns
 
 
+def critics_plurality(model: BDPI, batch: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """How many critics pick each action greedily (argmax of Q^A) in each state, (B, |A|), and
+    the most common one, (B,). ``batch``: what the critics read of the states."""
+    policy = model.policy
+    with th.no_grad():
+        rows = th.arange(len(batch)).expand(policy.n_critics, -1)
+        greedy = policy.critic(policy.critic_features(batch, rows=rows)).argmax(dim=-1)  # (N_c, B)
+    counts = th.nn.functional.one_hot(greedy, int(model.action_space.n)).sum(dim=0)
+    return counts, counts.argmax(dim=1)
+
+
 def critics_columns(
     model: BDPI, obs: np.ndarray, entries: dict[str, np.ndarray] | None = None, near_walls: np.ndarray | None = None
 ) -> dict[str, float]:
@@ -128,12 +139,8 @@ def critics_columns(
     key = model.critic_obs_key
     if key is not None and key not in (entries or {}):
         return {}  # the probe states carry no such info entry
-    with th.no_grad():
-        batch = policy.obs_to_tensor(obs)[0] if key is None else th.as_tensor(entries[key])
-        rows = th.arange(len(obs)).expand(policy.n_critics, -1)
-        greedy = policy.critic(policy.critic_features(batch, rows=rows)).argmax(dim=-1)  # (N_c, B)
-    counts = th.nn.functional.one_hot(greedy, int(model.action_space.n)).sum(dim=0)  # (B, |A|)
-    plurality = counts.argmax(dim=1)
+    batch = policy.obs_to_tensor(obs)[0] if key is None else th.as_tensor(entries[key])
+    counts, plurality = critics_plurality(model, batch)
     columns = {
         "critics agree": float((counts.max(dim=1).values / policy.n_critics).mean()),
         "critics forward": float((plurality == FORWARD).float().mean()),

@@ -25,22 +25,26 @@ import argparse
 import gymnasium as gym
 import numpy as np
 import torch as th
+from deployed_actions import N_RAYS, RANDOM_SHARE, critics_plurality
 
 import epuck_gym
 from epuck_gym.controller import ACCELERATE_BOTH
 from sb3_bdpi import BDPI
 
-RANDOM_SHARE = 0.1  # as deployed_actions.py's probe states
 GAMMA = 0.99  # the critics' discount
-N_RAYS = 8  # a proximity model observes the 8 readings
+ENTRIES = ("proximity", "proximity_and_wheels")  # what privileged critics may read of a state
 
 
-def episode_actions(env: gym.Env, controller, seed: int, rng: np.random.Generator) -> tuple[list[int], list[bool]]:
-    """The actions of one probe episode, and whether the greedy controller turns or brakes at each step."""
+def probe_episode(
+    env: gym.Env, controller, seed: int, rng: np.random.Generator
+) -> tuple[list[int], list[int], list[dict]]:
+    """One probe episode: the actions taken, the greedy controller's action in each state, and
+    each state's ``ENTRIES`` of ``info``."""
     obs, info = env.reset(seed=seed)
-    actions, turns, done = [], [], False
+    actions, greedy, entries, done = [], [], [], False
     while not done:
-        turns.append(int(controller.predict(info["proximity"])) != ACCELERATE_BOTH)
+        greedy.append(int(controller.predict(info["proximity"])))
+        entries.append({key: info[key] for key in ENTRIES})
         random_action = rng.random() < RANDOM_SHARE
         action = (
             int(rng.integers(env.action_space.n)) if random_action else int(controller.predict(info["proximity"], rng))
@@ -48,7 +52,7 @@ def episode_actions(env: gym.Env, controller, seed: int, rng: np.random.Generato
         actions.append(action)
         obs, _, terminated, truncated, info = env.step(action)
         done = terminated or truncated
-    return actions, turns
+    return actions, greedy, entries
 
 
 def branch_return(
@@ -79,13 +83,8 @@ def critics_input(model: BDPI) -> str | None:
 
 def critics_press_on(model: BDPI, entries: dict[str, np.ndarray]) -> np.ndarray:
     """Whether the critics' most common greedy action (argmax of Q^A) is "accelerate both", per state."""
-    policy = model.policy
-    with th.no_grad():
-        batch = th.as_tensor(entries[critics_input(model)])
-        rows = th.arange(len(batch)).expand(policy.n_critics, -1)
-        greedy = policy.critic(policy.critic_features(batch, rows=rows)).argmax(dim=-1)  # (N_c, B)
-    counts = th.nn.functional.one_hot(greedy, int(model.action_space.n)).sum(dim=0)
-    return (counts.argmax(dim=1) == ACCELERATE_BOTH).numpy()
+    _, plurality = critics_plurality(model, th.as_tensor(entries[critics_input(model)]))
+    return (plurality == ACCELERATE_BOTH).numpy()
 
 
 def main() -> None:
@@ -101,20 +100,17 @@ def main() -> None:
     controller = epuck_gym.BraitenbergController()
     rng = np.random.default_rng(args.seed)
     gains = []  # (discounted, plain) return of "accelerate both" first minus the controller's action first
-    entries: dict[str, list] = {"proximity": [], "proximity_and_wheels": []}  # what critics may read there
+    entries: dict[str, list] = {key: [] for key in ENTRIES}  # what critics may read of the branch states
     for episode in range(args.episodes):
         seed = args.seed + episode
-        actions, turns = episode_actions(env, controller, seed, rng)
+        actions, greedy, infos = probe_episode(env, controller, seed, rng)
+        turns = np.asarray(greedy) != ACCELERATE_BOTH
         where = np.flatnonzero(turns[: len(turns) - args.horizon])
         for t in rng.choice(where, size=min(args.branches, len(where)), replace=False):
-            _, info = env.reset(seed=seed)  # the controller's own action in that state
-            for action in actions[:t]:
-                _, _, _, _, info = env.step(action)
-            own = int(controller.predict(info["proximity"]))
-            for key in entries:
-                entries[key].append(info[key])
+            for key in ENTRIES:
+                entries[key].append(infos[t][key])
             forward = branch_return(env, controller, seed, actions[:t], ACCELERATE_BOTH, args.horizon)
-            turning = branch_return(env, controller, seed, actions[:t], own, args.horizon)
+            turning = branch_return(env, controller, seed, actions[:t], greedy[t], args.horizon)
             gains.append(np.subtract(forward, turning))
     gains = np.asarray(gains)
     print(f"{len(gains)} states where the greedy controller turns or brakes, horizon {args.horizon}")

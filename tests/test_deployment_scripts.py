@@ -97,6 +97,8 @@ def test_dagger_labels_the_students_own_frames_and_saves_a_deployable_bdpi(tmp_p
 def benchmark_module(name: str):
     import importlib.util
 
+    if str(BENCHMARKS) not in sys.path:  # as running the script does: its siblings import by name
+        sys.path.insert(0, str(BENCHMARKS))
     spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
@@ -213,12 +215,17 @@ def test_turn_rollouts_replay_the_same_state_and_ask_the_critics_that_read_it():
     turn_rollouts = benchmark_module("turn_rollouts")
     env = gym.make("EpuckProximity-v0")
     controller = epuck_gym.BraitenbergController()
-    actions, turns = turn_rollouts.episode_actions(env, controller, seed=3, rng=np.random.default_rng(0))
-    assert len(actions) == len(turns) == 500 and any(turns) and not all(turns)
+    actions, greedy, infos = turn_rollouts.probe_episode(env, controller, seed=3, rng=np.random.default_rng(0))
+    turns = np.asarray(greedy) != turn_rollouts.ACCELERATE_BOTH
+    assert len(actions) == len(infos) == 500 and turns.any() and not turns.all()
     t = int(np.flatnonzero(turns)[0])
     first = turn_rollouts.branch_return(env, controller, 3, actions[:t], turn_rollouts.ACCELERATE_BOTH, 20)
     again = turn_rollouts.branch_return(env, controller, 3, actions[:t], turn_rollouts.ACCELERATE_BOTH, 20)
     assert first == again  # a seeded reset and the same actions reach the same state
+    _, info = env.reset(seed=3)
+    for action in actions[:t]:
+        _, _, _, _, info = env.step(action)
+    np.testing.assert_array_equal(info["proximity_and_wheels"], infos[t]["proximity_and_wheels"])  # the recorded state
     source = BDPI("MlpPolicy", env, n_critics=2, seed=0)
     assert turn_rollouts.critics_input(source) == "proximity"  # a proximity model's critics read the readings
     with th.no_grad():

@@ -23,8 +23,8 @@ zoo's evaluation does. Each model gets, on the frame size it was trained on:
 - "critics forward": the share of probe states where the critics' most common greedy action is
   "accelerate both" (the greedy controller's row gives its own share of that action, for scale:
   critics that pick it where the controller turns have not learned what the walls cost);
-  privileged critics read the probe state's ``info`` entry (``proximity`` or
-  ``proximity_and_wheels``);
+  privileged critics read the probe state's ``info`` entry (``proximity``,
+  ``proximity_and_wheels`` or ``state``);
 - "critics forward near walls": the same share over the probe states where the controller turns
   or brakes (a wall or box is near): critics that would override the advice there with
   "accelerate both" (+1 now, the wall later) would drive an actor they take over into walls.
@@ -56,6 +56,7 @@ from sb3_bdpi.common.wrappers import StackedFrames
 FORWARD = ACTION_NAMES.index("accelerate both")
 RANDOM_SHARE = 0.1
 N_RAYS = 8  # the e-puck's proximity sensors
+POSE_COLUMNS = 4  # info["state"] starts with x, y, cos(theta), sin(theta)
 RGB = 3
 
 
@@ -97,11 +98,12 @@ def stack_probe_frames(frames: np.ndarray, n: int) -> np.ndarray:
 @functools.cache
 def probe_states(env_id: str, frozen_kwargs: tuple, steps: int, seed: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Observations of controller-driven episodes, once per frame size, and their ``info``
-    entries that privileged critics may read: ``proximity`` and ``proximity_and_wheels``."""
-    obs, readings_and_wheels = controller_states(
-        env_id, steps, seed, RANDOM_SHARE, info_key="proximity_and_wheels", **dict(frozen_kwargs)
-    )
-    return obs, {"proximity": readings_and_wheels[:, :N_RAYS], "proximity_and_wheels": readings_and_wheels}
+    entries that privileged critics may read: ``proximity``, ``proximity_and_wheels`` and ``state``
+    (the pose's 4 numbers, then the other two: env docs, "info")."""
+    obs, state = controller_states(env_id, steps, seed, RANDOM_SHARE, info_key="state", **dict(frozen_kwargs))
+    readings_and_wheels = state[:, POSE_COLUMNS:]
+    proximity = readings_and_wheels[:, :N_RAYS]
+    return obs, {"proximity": proximity, "proximity_and_wheels": readings_and_wheels, "state": state}
 
 
 def return_columns(returns: np.ndarray) -> dict[str, float | str]:

@@ -1,7 +1,7 @@
 """Is "accelerate both" worse than the controller's turn where the controller turns? Rollouts.
 
 Usage: python benchmarks/turn_rollouts.py [--episodes 10] [--branches 20] [--horizon 100] [--seed 0]
-       [LABEL=ZIP ...]  # BDPI models whose critics read info["proximity"] or info["proximity_and_wheels"]
+       [LABEL=ZIP ...]  # BDPI models whose critics read info["proximity"], ["proximity_and_wheels"] or ["state"]
 
 ``deployed_actions.py``'s "critics forward near walls" counts the probe states where the
 controller turns or brakes and the critics would press on. That is an error only where pressing
@@ -32,7 +32,7 @@ from epuck_gym.controller import ACCELERATE_BOTH
 from sb3_bdpi import BDPI
 
 GAMMA = 0.99  # the critics' discount
-ENTRIES = ("proximity", "proximity_and_wheels")  # what privileged critics may read of a state
+ENTRIES = ("proximity", "proximity_and_wheels", "state")  # what privileged critics may read of a state
 
 
 def probe_episode(

@@ -68,11 +68,26 @@ def test_reset_and_step_outputs(env):
     assert terminated is False and truncated is False
     # Fresh arrays: nothing returned earlier changes when stepping again.
     kept = obs2.copy(), info2["proximity"].copy(), info2["distances"].copy(), info2["pose"].copy()
+    kept_state = info2["state"].copy()
     for _ in range(5):
         obs3, _, _, _, info3 = env.step(3)
         assert obs3 is not obs2 and info3["proximity"] is not info2["proximity"]
     assert np.array_equal(obs2, kept[0]) and np.array_equal(info2["proximity"], kept[1])
     assert np.array_equal(info2["distances"], kept[2]) and np.array_equal(info2["pose"], kept[3])
+    assert np.array_equal(info2["state"], kept_state)
+
+
+def test_info_state_is_the_pose_and_what_the_robot_reads(env):
+    _, info = env.reset(options={"pose": (0.26, -0.13, 2.5)})
+    for _ in range(3):
+        _, _, _, _, info = env.step(1)  # the left wheel speeds up: the state changes
+    state = info["state"]
+    assert state.shape == (14,) and state.dtype == np.float32
+    x, y, theta = info["pose"]
+    extent = env.unwrapped.room.extent
+    np.testing.assert_allclose(state[:4], (x / extent, y / extent, np.cos(theta), np.sin(theta)), rtol=1e-6)
+    np.testing.assert_array_equal(state[4:], info["proximity_and_wheels"])
+    assert state[-2] > 0 and state[-1] == 0  # the left wheel's speed, then the right's
 
 
 def test_proximity_obs_equals_info_but_is_another_array():

@@ -229,8 +229,11 @@ class EpuckEnv(gym.Env):
     ``obs_mode="camera"``: the front camera image (camera_height, camera_width, 3) uint8.
     In both modes ``info`` holds ``"proximity"`` (the activations), ``"distances"`` (metres,
     at most ``ray_length``), ``"pose"`` (x, y, theta), ``"wheel_speeds"`` (the two motor
-    targets / the top speed, in [−1, 1]) and ``"proximity_and_wheels"`` (the two joined: what
-    a policy trained with ``observe_wheel_speeds`` reads, as an advisor's ``advisor_obs_key``).
+    targets / the top speed, in [−1, 1]), ``"proximity_and_wheels"`` (the two joined: what
+    a policy trained with ``observe_wheel_speeds`` reads, as an advisor's ``advisor_obs_key``) and
+    ``"state"`` (float32: x and y over the room's half-width, cos and sin of theta, then
+    ``"proximity_and_wheels"``: the robot's whole state, as a lab's tracking system would give
+    it; what privileged critics may read, ``critic_obs_key="state"``).
 
     The default task never terminates an episode; the registered ids truncate them after 500 steps.
 
@@ -337,6 +340,7 @@ class EpuckEnv(gym.Env):
             )
         self._camera = obs_mode == "camera"
         self._ray_length = self.robot.ray_length
+        self._extent = float(self.room.extent)  # info["state"]'s position scale
         self._left = self._right = 0.0
         self._last_pose = (0.0, 0.0, 0.0)
         self._last_fraction = np.ones(self.robot.n_rays)
@@ -436,6 +440,12 @@ class EpuckEnv(gym.Env):
             "distances": distances,
             "wheel_speeds": wheels,
             "proximity_and_wheels": proximity_and_wheels,
+            # What a lab's tracking system measures: a Markov state (the room is fixed), for
+            # critics that only train the deployed actor (critic_obs_key="state")
+            "state": np.concatenate(
+                ((x / self._extent, y / self._extent, math.cos(theta), math.sin(theta)), proximity_and_wheels),
+                dtype=np.float32,
+            ),
         }
         for key, rows in self._history.items():
             rows[:-1] = rows[1:]

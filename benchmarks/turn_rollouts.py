@@ -32,6 +32,7 @@ from epuck_gym.controller import ACCELERATE_BOTH
 from sb3_bdpi import BDPI
 
 GAMMA = 0.99  # the critics' discount
+COSTLY = 5.0  # a loss of 5 discounted reward: several steps near a wall, not a delayed turn
 ENTRIES = ("proximity", "proximity_and_wheels", "state")  # what privileged critics may read of a state
 
 
@@ -119,7 +120,11 @@ def main() -> None:
         f"{np.mean(gains[:, 1] >= 0):.2f} (plain return)"
     )
     print(f"mean gain: {gains[:, 0].mean():+.2f} discounted, {gains[:, 1].mean():+.2f} plain")
+    deciles = " ".join(f"{q:+.1f}" for q in np.percentile(gains[:, 0], [10, 25, 50, 75, 90]))
+    print(f"discounted gain, 10/25/50/75/90th percentiles: {deciles}")
     better = gains[:, 0] >= 0
+    costly = gains[:, 0] <= -COSTLY  # where pressing on costs enough to matter
+    print(f"pressing on costs {COSTLY:g} or more (discounted) in {costly.mean():.2f} of them")
     states = {key: np.asarray(value, dtype=np.float32) for key, value in entries.items()}
     for label, path in models:
         model = BDPI.load(path, device="cpu")
@@ -130,7 +135,8 @@ def main() -> None:
         print(
             f"{label}: critics press on in {press_on.mean():.2f}; right about it in {np.mean(press_on == better):.2f} "
             f"(press on where it is at least as good: {press_on[better].mean():.2f}, where it is worse: "
-            f"{press_on[~better].mean():.2f})"
+            f"{press_on[~better].mean():.2f}; where it costs {COSTLY:g} or more: "
+            f"{press_on[costly].mean() if costly.any() else float('nan'):.2f})"
         )
 
 

@@ -1,6 +1,7 @@
 """Is "accelerate both" worse than the controller's turn where the controller turns? Rollouts.
 
-Usage: python benchmarks/turn_rollouts.py [--episodes 10] [--branches 20] [--horizon 100] [--seed 0]
+Usage: python benchmarks/turn_rollouts.py [--episodes 10] [--branches 20] [--horizon 460] [--seed 0]
+       [--fit-controller-q KEY [--fit-steps 30000] [--fit-iterations 2000]]
        [LABEL=ZIP ...]  # BDPI models whose critics read info["proximity"], ["proximity_and_wheels"] or ["state"]
 
 ``deployed_actions.py``'s "critics forward near walls" counts the probe states where the
@@ -16,6 +17,12 @@ the critics' return, and undiscounted), and the mean differences. For each model
 critics read an ``info`` entry of those states (privileged critics, ``critic_obs_key``), it
 prints how often the critics' most common greedy action is "accelerate both" there, and how
 often that choice (pressing on or not) is the one the rollouts found at least as good.
+
+The branches run ``--horizon`` 460 steps by default, past the episode's 500-step limit, since
+the critics' return has no end (time limits bootstrap): gamma^460 < 0.01 of it is left out (100
+steps, the earlier default, left 0.37 out). ``--fit-controller-q KEY`` also scores the critics'
+easiest version of the problem: Q of the greedy controller itself, fitted offline on
+``info[KEY]`` of 30,000 controller-driven transitions (``fit_controller_q``).
 """
 
 from __future__ import annotations
@@ -88,16 +95,73 @@ def critics_press_on(model: BDPI, entries: dict[str, np.ndarray]) -> np.ndarray:
     return (plurality == ACCELERATE_BOTH).numpy()
 
 
+def fit_controller_q(key: str, steps: int, iterations: int, seed: int) -> th.nn.Module:
+    """The critics' easiest version of the problem: Q of the greedy controller itself (not of a
+    policy that changes), fitted offline (fitted Q evaluation, 20 Adam steps per iteration) on
+    ``steps`` transitions of the sampled controller with ``RANDOM_SHARE`` random actions, reading
+    ``info[key]``: an MLP of two hidden layers of 100."""
+    env = gym.make("EpuckProximity-v0")
+    controller = epuck_gym.BraitenbergController()
+    rng = np.random.default_rng(seed)
+    rows: dict[str, list] = {"s": [], "a": [], "r": [], "s_next": [], "a_next": []}
+    _, info = env.reset(seed=seed)
+    for _ in range(steps):
+        random_action = rng.random() < RANDOM_SHARE
+        action = int(rng.integers(5)) if random_action else int(controller.predict(info["proximity"], rng))
+        rows["s"].append(info[key])
+        _, reward, terminated, truncated, info = env.step(action)
+        rows["a"].append(action)
+        rows["r"].append(reward)
+        rows["s_next"].append(info[key])  # a truncated episode's last state bootstraps, as in BDPI
+        rows["a_next"].append(int(controller.predict(info["proximity"])))
+        if terminated or truncated:
+            _, info = env.reset()
+    env.close()
+    s, a, r, s_next, a_next = (th.as_tensor(np.asarray(v)) for v in rows.values())
+    s, s_next, r = s.float(), s_next.float(), r.float()
+    with th.random.fork_rng():  # a seeded initialisation, the caller's generator untouched
+        th.manual_seed(seed)
+        q = th.nn.Sequential(
+            th.nn.Linear(s.shape[1], 100), th.nn.Tanh(), th.nn.Linear(100, 100), th.nn.Tanh(), th.nn.Linear(100, 5)
+        )
+    optimizer = th.optim.Adam(q.parameters(), 1e-3)
+    generator = th.Generator().manual_seed(seed)
+    for _ in range(iterations):
+        with th.no_grad():  # r + gamma Q(s', the greedy controller's action there)
+            target = r + GAMMA * q(s_next).gather(1, a_next[:, None]).squeeze(1)
+        for _ in range(20):
+            i = th.randint(len(s), (512,), generator=generator)
+            loss = ((q(s[i]).gather(1, a[i, None]).squeeze(1) - target[i]) ** 2).mean()
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+    return q
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--branches", type=int, default=20, help="turning states per episode")
-    parser.add_argument("--horizon", type=int, default=100)
+    parser.add_argument(
+        "--horizon", type=int, default=460, help="steps per branch (460: gamma^460 < 0.01, the critics' return to 1%%)"
+    )
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--fit-controller-q",
+        metavar="KEY",
+        default=None,
+        choices=ENTRIES,
+        help="also score Q of the greedy controller fitted offline on info[KEY] (fit_controller_q)",
+    )
+    parser.add_argument("--fit-steps", type=int, default=30000, help="transitions for --fit-controller-q")
+    parser.add_argument("--fit-iterations", type=int, default=2000, help="fitted Q iterations for --fit-controller-q")
     parser.add_argument("models", nargs="*", help="LABEL=ZIP: BDPI models with privileged critics")
     args = parser.parse_args()
     models = [(m.split("=", 1) if "=" in m else (m, m)) for m in args.models]
     env = gym.make("EpuckProximity-v0")
+    # Branches may run past the episode's 500 steps: the critics' return has no end (the time
+    # limit bootstraps), and a branch cut short would leave γ^horizon of it out of the label
+    branch_env = gym.make("EpuckProximity-v0", max_episode_steps=env.spec.max_episode_steps + args.horizon)
     controller = epuck_gym.BraitenbergController()
     rng = np.random.default_rng(args.seed)
     gains = []  # (discounted, plain) return of "accelerate both" first minus the controller's action first
@@ -106,12 +170,12 @@ def main() -> None:
         seed = args.seed + episode
         actions, greedy, infos = probe_episode(env, controller, seed, rng)
         turns = np.asarray(greedy) != ACCELERATE_BOTH
-        where = np.flatnonzero(turns[: len(turns) - args.horizon])
+        where = np.flatnonzero(turns)
         for t in rng.choice(where, size=min(args.branches, len(where)), replace=False):
             for key in ENTRIES:
                 entries[key].append(infos[t][key])
-            forward = branch_return(env, controller, seed, actions[:t], ACCELERATE_BOTH, args.horizon)
-            turning = branch_return(env, controller, seed, actions[:t], greedy[t], args.horizon)
+            forward = branch_return(branch_env, controller, seed, actions[:t], ACCELERATE_BOTH, args.horizon)
+            turning = branch_return(branch_env, controller, seed, actions[:t], greedy[t], args.horizon)
             gains.append(np.subtract(forward, turning))
     gains = np.asarray(gains)
     print(f"{len(gains)} states where the greedy controller turns or brakes, horizon {args.horizon}")
@@ -126,18 +190,26 @@ def main() -> None:
     costly = gains[:, 0] <= -COSTLY  # where pressing on costs enough to matter
     print(f"pressing on costs {COSTLY:g} or more (discounted) in {costly.mean():.2f} of them")
     states = {key: np.asarray(value, dtype=np.float32) for key, value in entries.items()}
-    for label, path in models:
-        model = BDPI.load(path, device="cpu")
-        if critics_input(model) not in states:
-            print(f"{label}: its critics read the camera frames, not an info entry of these states")
-            continue
-        press_on = critics_press_on(model, states)
+
+    def report(label: str, press_on: np.ndarray) -> None:
         print(
             f"{label}: critics press on in {press_on.mean():.2f}; right about it in {np.mean(press_on == better):.2f} "
             f"(press on where it is at least as good: {press_on[better].mean():.2f}, where it is worse: "
             f"{press_on[~better].mean():.2f}; where it costs {COSTLY:g} or more: "
             f"{press_on[costly].mean() if costly.any() else float('nan'):.2f})"
         )
+
+    if args.fit_controller_q is not None:
+        q = fit_controller_q(args.fit_controller_q, args.fit_steps, args.fit_iterations, args.seed + 1000)
+        with th.no_grad():
+            press_on = (q(th.as_tensor(states[args.fit_controller_q])).argmax(dim=1) == ACCELERATE_BOTH).numpy()
+        report(f"the greedy controller's Q, fitted offline on {args.fit_controller_q}", press_on)
+    for label, path in models:
+        model = BDPI.load(path, device="cpu")
+        if critics_input(model) not in states:
+            print(f"{label}: its critics read the camera frames, not an info entry of these states")
+            continue
+        report(label, critics_press_on(model, states))
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """The scripts that measure deployment (benchmarks/deployed_actions.py, imitation_ceiling.py, dagger.py)."""
 
 import csv
+import functools
 import subprocess
 import sys
 from pathlib import Path
@@ -232,3 +233,14 @@ def test_turn_rollouts_replay_the_same_state_and_ask_the_critics_that_read_it():
         source.policy.critic.q_a.layers[-1].bias[:, turn_rollouts.ACCELERATE_BOTH] += 1e3
     states = {"proximity": np.zeros((4, 8), np.float32)}
     assert turn_rollouts.critics_press_on(source, states).all()
+
+
+def test_fitted_controller_q_reads_the_entry_and_is_seeded():
+    turn_rollouts = benchmark_module("turn_rollouts")
+    fit = functools.partial(turn_rollouts.fit_controller_q, "state", steps=300, iterations=3)
+    q, again, other = fit(seed=0), fit(seed=0), fit(seed=1)
+    states = th.zeros(2, 14)  # info["state"]: 14 numbers
+    with th.no_grad():
+        assert q(states).shape == (2, 5)
+        th.testing.assert_close(q(states), again(states))  # same seed, same transitions and fit
+        assert not th.allclose(q(states), other(states))

@@ -25,6 +25,7 @@ def test_non_discrete_actions_are_rejected(env):
         (dict(critic_alpha=0.0), r"critic_alpha must be in \(0, 1\]"),
         (dict(critic_alpha=1.5), r"critic_alpha must be in \(0, 1\]"),
         (dict(actor_lambda=-0.1), r"actor_lambda must be in \(0, 1\]"),
+        (dict(advantage_learning=1.0), r"advantage_learning must be in \[0, 1\), got 1.0"),
         (dict(gamma=1.2), r"gamma must be in \[0, 1\]"),
         (dict(actor_update="parallel"), r"actor_update must be one of \('sequential', 'joint'\)"),
         (dict(n_critics=4, policy_kwargs=dict(n_critics=8)), r"BDPI\(n_critics=...\)"),

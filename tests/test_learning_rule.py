@@ -40,6 +40,21 @@ def test_terminal_transition_does_not_bootstrap():
     np.testing.assert_allclose(target.numpy(), [[[2.35, 2.0], [3.0, 1.0]]], rtol=1e-6)
 
 
+def test_advantage_learning_lowers_only_a_non_greedy_taken_action():
+    q_next = th.stack([Q_NEXT_A, Q_NEXT_B])
+    dones = th.zeros(1, 2, 1)
+    target = critic_target(Q_A, q_next, ACTIONS, REWARDS, dones, gamma=0.9, alpha=0.5, advantage_learning=0.8)
+    # s0: the taken action 0 (1.0) is 1.0 below the greedy 2.0: r + gV = 3.7 - 0.8 * 1.0 = 2.9,
+    #     Q(s0, 0) = 1 + 0.5 (2.9 - 1) = 1.95 (2.35 without)
+    # s1: the taken action 1 (0.0) is 3.0 below the greedy 3.0: 3.35 - 2.4 = 0.95, Q(s1, 1) = 0.475
+    np.testing.assert_allclose(target.numpy(), [[[1.95, 2.0], [3.0, 0.475]]], rtol=1e-6)
+    greedy_taken = th.tensor([[[1], [0]]])  # the greedy actions taken: no gap, Eq. 1's target
+    np.testing.assert_allclose(
+        critic_target(Q_A, q_next, greedy_taken, REWARDS, dones, 0.9, 0.5, advantage_learning=0.8).numpy(),
+        critic_target(Q_A, q_next, greedy_taken, REWARDS, dones, 0.9, 0.5).numpy(),
+    )
+
+
 def test_greedy_is_one_hot_argmax():
     np.testing.assert_array_equal(greedy(th.tensor([[1.0, 3.0, 2.0]])).numpy(), [[0, 1, 0]])
 

@@ -261,6 +261,7 @@ def test_hyperparameters_survive_save_load(tmp_path):
         n_critics=5,
         n_critic_iterations=2,
         critic_alpha=0.3,
+        advantage_learning=0.4,
         actor_lambda=0.1,
         critic_epochs=3,
         actor_epochs=4,

@@ -80,6 +80,10 @@ class BDPI(OffPolicyAlgorithm):
         per training epoch
     :param critic_alpha: alpha of the critic update (Eq. 1), how far the target of the taken action
         moves towards r + gamma V(s'). Not an optimizer learning rate.
+    :param advantage_learning: beta in [0, 1) of advantage learning (Bellemare et al., 2016;
+        beyond the paper, 0 by default): the critic target of a taken action is lowered by beta
+        times its gap to the greedy action's value, which widens the action gaps the critics
+        must resolve and keeps their greedy actions (``sb3_bdpi.bdpi.targets.critic_target``)
     :param actor_lambda: lambda of the actor's Conservative Policy Iteration step (Eq. 4), how far the
         actor moves towards each critic's greedy policy. Not an optimizer learning rate.
     :param critic_epochs: Gradient steps fitting each Q^A to its target, per iteration
@@ -161,6 +165,7 @@ class BDPI(OffPolicyAlgorithm):
         critic_sampling: str = "auto",
         n_critic_iterations: int = 1,
         critic_alpha: float = 0.2,
+        advantage_learning: float = 0.0,
         actor_lambda: float = 0.05,
         critic_epochs: int = 20,
         actor_epochs: int = 20,
@@ -225,6 +230,7 @@ class BDPI(OffPolicyAlgorithm):
         self.critic_sampling = critic_sampling
         self.n_critic_iterations = n_critic_iterations
         self.critic_alpha = critic_alpha
+        self.advantage_learning = advantage_learning
         self.actor_lambda = actor_lambda
         self.critic_epochs = critic_epochs
         self.actor_epochs = actor_epochs
@@ -350,6 +356,7 @@ class BDPI(OffPolicyAlgorithm):
             critic_sampling=self.critic_sampling,
             n_critic_iterations=self.n_critic_iterations,
             critic_alpha=self.critic_alpha,
+            advantage_learning=self.advantage_learning,
             actor_lambda=self.actor_lambda,
             critic_epochs=self.critic_epochs,
             actor_epochs=self.actor_epochs,
@@ -473,7 +480,9 @@ class BDPI(OffPolicyAlgorithm):
                 with th.no_grad():
                     q_next = critic.forward_a_b(policy.critic_features(c_next, True, rows))  # Q^A(s', .), Q^B(s', .)
                     # done is 0 on time-limit truncation: those bootstrap
-                    target = critic_target(q_a.detach(), q_next, a, r, done, self.gamma, self.critic_alpha)
+                    target = critic_target(
+                        q_a.detach(), q_next, a, r, done, self.gamma, self.critic_alpha, self.advantage_learning
+                    )
                 critic_loss = fits.fit_critics(c, target, self.critic_epochs, rows, q_a)
 
             # Actor (Eq. 4-5): CPI towards every critic's greedy action on its own minibatch
@@ -577,6 +586,8 @@ def _check_arguments(**kwargs: Any) -> None:
         value = kwargs[name]
         if not 0.0 < float(value) <= 1.0:
             raise ValueError(f"{name} must be in (0, 1], got {value!r}")
+    if not 0.0 <= float(kwargs["advantage_learning"]) < 1.0:
+        raise ValueError(f"advantage_learning must be in [0, 1), got {kwargs['advantage_learning']!r}")
     for name in ("learning_advice", "advised_episodes"):  # a share, or a fade from start to end
         fading(name, kwargs[name])
     if not 0.0 <= float(kwargs["gamma"]) <= 1.0:

@@ -18,12 +18,18 @@ def critic_target(
     dones: th.Tensor,
     gamma: float,
     alpha: float,
+    advantage_learning: float = 0.0,
 ) -> th.Tensor:
     """Aggressive Bootstrapped Clipped DQN target for Q^A (Eq. 1 and 2).
 
     V(s') = min_{l in {A, B}} Q^l(s', argmax_a' Q^A(s', a'))
     Q^A(s, a) <- Q^A(s, a) + alpha (r + gamma V(s') - Q^A(s, a))   for the taken action a only;
     the other actions keep the current prediction as target, so they are not moved.
+
+    With ``advantage_learning`` = beta > 0 (Bellemare et al., 2016, beyond the paper), the
+    bootstrap r + gamma V(s') is lowered by beta (max_b Q^A(s, b) - Q^A(s, a)): a taken action
+    that is not the greedy one is pushed further below it, which widens the gaps between actions
+    (gaps smaller than the critics' error make argmax a coin) and keeps the greedy action.
 
     :param q_a: Q^A(s, .), shape (N, B, |A|)
     :param q_next: Q^A(s', .) and Q^B(s', .) stacked, shape (2, N, B, |A|)
@@ -33,12 +39,15 @@ def critic_target(
         included), shape (N, B, 1)
     :param gamma: discount factor
     :param alpha: the critic's learning rate alpha in Eq. 1 (not an optimizer learning rate)
+    :param advantage_learning: beta of advantage learning, in [0, 1) (0: Eq. 1 as the paper)
     :return: target for Q^A(s, .), shape (N, B, |A|)
     """
     greedy_next = q_next[0].argmax(dim=-1, keepdim=True)  # argmax_a' Q^A(s', a')
     v_next = q_next.gather(-1, greedy_next.expand(2, *greedy_next.shape)).min(dim=0).values
     q_sa = q_a.gather(-1, actions)
     td_target = rewards + (1.0 - dones) * gamma * v_next
+    if advantage_learning:
+        td_target = td_target - advantage_learning * (q_a.max(dim=-1, keepdim=True).values - q_sa)
     return q_a.scatter(-1, actions, q_sa + alpha * (td_target - q_sa))
 
 

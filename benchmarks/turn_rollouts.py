@@ -103,11 +103,12 @@ def fit_controller_q(key: str, steps: int, iterations: int, seed: int) -> th.nn.
     env = gym.make("EpuckProximity-v0")
     controller = epuck_gym.BraitenbergController()
     rng = np.random.default_rng(seed)
+    n_actions = int(env.action_space.n)
     rows: dict[str, list] = {"s": [], "a": [], "r": [], "s_next": [], "a_next": []}
     _, info = env.reset(seed=seed)
     for _ in range(steps):
         random_action = rng.random() < RANDOM_SHARE
-        action = int(rng.integers(5)) if random_action else int(controller.predict(info["proximity"], rng))
+        action = int(rng.integers(n_actions)) if random_action else int(controller.predict(info["proximity"], rng))
         rows["s"].append(info[key])
         _, reward, terminated, truncated, info = env.step(action)
         rows["a"].append(action)
@@ -122,7 +123,11 @@ def fit_controller_q(key: str, steps: int, iterations: int, seed: int) -> th.nn.
     with th.random.fork_rng():  # a seeded initialisation, the caller's generator untouched
         th.manual_seed(seed)
         q = th.nn.Sequential(
-            th.nn.Linear(s.shape[1], 100), th.nn.Tanh(), th.nn.Linear(100, 100), th.nn.Tanh(), th.nn.Linear(100, 5)
+            th.nn.Linear(s.shape[1], 100),
+            th.nn.Tanh(),
+            th.nn.Linear(100, 100),
+            th.nn.Tanh(),
+            th.nn.Linear(100, n_actions),
         )
     optimizer = th.optim.Adam(q.parameters(), 1e-3)
     generator = th.Generator().manual_seed(seed)

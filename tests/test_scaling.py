@@ -529,11 +529,7 @@ def test_an_interrupted_grid_leaves_no_job_running(tmp_path, stop):
         "import subprocess, sys, time; "
         "subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(121)']); time.sleep(120)"
     )
-    # The runner starts as a user's shell starts it: SIGTERM neither ignored nor blocked (both are
-    # inherited across exec, and an earlier in-process test of the suite may leave either behind)
     code = (
-        "import signal; signal.signal(signal.SIGTERM, signal.SIG_DFL); "
-        "signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM}); "
         "from pathlib import Path; from sb3_bdpi.experiments import grid; "
         "grid.run([grid.Job(f'sleep {i}', Path(__import__('sys').argv[1]) / str(i), "
         f"['-c', {job!r}]) for i in range(2)], parallel=2)"

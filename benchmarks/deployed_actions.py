@@ -3,10 +3,10 @@
 Usage:
     python benchmarks/deployed_actions.py results/paper            # every final model of an experiment
     python benchmarks/deployed_actions.py run1/best_model.zip ...  # any BDPI zips, or LABEL=ZIP
-    [--poses 10] [--steps 2000] [--seed 0] [--csv out.csv]
+    [--poses 10] [--steps 2000] [--seed 0] [--csv out.csv] [--stochastic]
 
 A policy is "deployed" when it acts alone: ``predict(deterministic=True)``, no advisor, as the
-zoo's evaluation does. Each model gets, on the frame size it was trained on:
+zoo's evaluation does (``--stochastic``: sampling from its actor, still alone). Each model gets, on the frame size it was trained on:
 
 - **return** on ``--poses`` fixed start poses (env seeds 1000, 1001, ...: the same poses for
   every model, since a seeded reset does not depend on earlier episodes), 500-step episodes;
@@ -187,6 +187,12 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=2000, help="probe states to collect")
     parser.add_argument("--seed", type=int, default=0, help="seed of the probe episodes and the controller")
     parser.add_argument("--csv", type=Path, help="also write the table as CSV")
+    parser.add_argument(
+        "--stochastic",
+        action="store_true",
+        help="deploy sampling from the actor (predict(deterministic=False), seeded by --seed), as the zoo's "
+        "enjoy --stochastic; the probe-state actions stay greedy",
+    )
     args = parser.parse_args()
     models = find_models(args.paths)
     th.set_num_threads(1)
@@ -212,7 +218,9 @@ def main() -> None:
                 rows.append(row)
 
         def deployed(o: np.ndarray, i: dict, model: BDPI = model) -> int:
-            return int(model.predict(o, deterministic=True)[0])
+            return int(model.predict(o, deterministic=not args.stochastic)[0])
+
+        th.manual_seed(args.seed)  # the actor's samples with --stochastic: the same for every model and run
 
         n_stack = stacked_frames(model)
         env = StackedFrames(gym.make(env_id, **kwargs), n_stack) if n_stack > 1 else gym.make(env_id, **kwargs)
@@ -227,6 +235,7 @@ def main() -> None:
     columns = ["model", "env", "return", "min", *ACTION_NAMES, "turns or brakes", "agrees"]
     columns += ["critics agree", "critics forward", "critics forward near walls"]
     poses = f"{args.poses} fixed start poses (env seeds {args.pose_seed}..)"
+    poses += ", models sampling from their actor" if args.stochastic else ""
     print(f"\n{poses}, {args.steps} probe states (seed {args.seed})\n")
     print("| " + " | ".join(columns) + " |")
     print("|---|---|" + "---:|" * (len(columns) - 2))

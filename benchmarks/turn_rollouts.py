@@ -1,7 +1,7 @@
 """Is "accelerate both" worse than the controller's turn where the controller turns? Rollouts.
 
 Usage: python benchmarks/turn_rollouts.py [--episodes 10] [--branches 20] [--horizon 460] [--seed 0]
-       [--fit-controller-q KEY [--fit-steps 30000] [--fit-iterations 2000]]
+       [--fit-controller-q KEY [--fit-steps 30000] [--fit-iterations 2000] [--fit-n-step 1 ...]]
        [LABEL=ZIP ...]  # BDPI models whose critics read info["proximity"], ["proximity_and_wheels"] or ["state"]
 
 ``deployed_actions.py``'s "critics forward near walls" counts the probe states where the
@@ -95,16 +95,18 @@ def critics_press_on(model: BDPI, entries: dict[str, np.ndarray]) -> np.ndarray:
     return (plurality == ACCELERATE_BOTH).numpy()
 
 
-def fit_controller_q(key: str, steps: int, iterations: int, seed: int) -> th.nn.Module:
+def fit_controller_q(key: str, steps: int, iterations: int, seed: int, n_step: int = 1) -> th.nn.Module:
     """The critics' easiest version of the problem: Q of the greedy controller itself (not of a
     policy that changes), fitted offline (fitted Q evaluation, 20 Adam steps per iteration) on
     ``steps`` transitions of the sampled controller with ``RANDOM_SHARE`` random actions, reading
-    ``info[key]``: an MLP of two hidden layers of 100."""
+    ``info[key]``: an MLP of two hidden layers of 100. ``n_step`` > 1 bootstraps n steps later
+    (the behaviour's rewards in between, uncorrected, as n-step DQN does), so that fewer bootstraps
+    carry the fit's error into the target."""
     env = gym.make("EpuckProximity-v0")
     controller = epuck_gym.BraitenbergController()
     rng = np.random.default_rng(seed)
     n_actions = int(env.action_space.n)
-    rows: dict[str, list] = {"s": [], "a": [], "r": [], "s_next": [], "a_next": []}
+    rows: dict[str, list] = {"s": [], "a": [], "r": [], "s_next": [], "a_next": [], "last": []}
     _, info = env.reset(seed=seed)
     for _ in range(steps):
         random_action = rng.random() < RANDOM_SHARE
@@ -115,11 +117,18 @@ def fit_controller_q(key: str, steps: int, iterations: int, seed: int) -> th.nn.
         rows["r"].append(reward)
         rows["s_next"].append(info[key])  # a truncated episode's last state bootstraps, as in BDPI
         rows["a_next"].append(int(controller.predict(info["proximity"])))
+        rows["last"].append(terminated or truncated)
         if terminated or truncated:
             _, info = env.reset()
     env.close()
+    last = np.asarray(rows.pop("last"))
+    last[-1] = True  # the data's end closes its episode
+    rewards, bootstrap, discount = n_step_returns(np.asarray(rows["r"], dtype=np.float64), last, n_step)
+    rows["r"] = rewards
+    rows["s_next"] = [rows["s_next"][i] for i in bootstrap]
+    rows["a_next"] = [rows["a_next"][i] for i in bootstrap]
     s, a, r, s_next, a_next = (th.as_tensor(np.asarray(v)) for v in rows.values())
-    s, s_next, r = s.float(), s_next.float(), r.float()
+    s, s_next, r, discount = s.float(), s_next.float(), r.float(), th.as_tensor(discount).float()
     with th.random.fork_rng():  # a seeded initialisation, the caller's generator untouched
         th.manual_seed(seed)
         q = th.nn.Sequential(
@@ -132,8 +141,8 @@ def fit_controller_q(key: str, steps: int, iterations: int, seed: int) -> th.nn.
     optimizer = th.optim.Adam(q.parameters(), 1e-3)
     generator = th.Generator().manual_seed(seed)
     for _ in range(iterations):
-        with th.no_grad():  # r + gamma Q(s', the greedy controller's action there)
-            target = r + GAMMA * q(s_next).gather(1, a_next[:, None]).squeeze(1)
+        with th.no_grad():  # r + gamma^n Q(s_t+n, the greedy controller's action there)
+            target = r + discount * q(s_next).gather(1, a_next[:, None]).squeeze(1)
         for _ in range(20):
             i = th.randint(len(s), (512,), generator=generator)
             loss = ((q(s[i]).gather(1, a[i, None]).squeeze(1) - target[i]) ** 2).mean()
@@ -141,6 +150,28 @@ def fit_controller_q(key: str, steps: int, iterations: int, seed: int) -> th.nn.
             loss.backward()
             optimizer.step()
     return q
+
+
+def n_step_returns(rewards: np.ndarray, last: np.ndarray, n_step: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per transition t: the discounted sum of up to ``n_step`` rewards from t, within t's episode
+    (``last`` marks each episode's last transition; its end bootstraps, time limits being the only
+    end here), the transition whose next state bootstraps, and gamma to the power of the rewards
+    summed."""
+    n = len(rewards)
+    episode_end = np.empty(n, dtype=np.int64)  # the index of each transition's episode's last one
+    end = n - 1
+    for t in range(n - 1, -1, -1):
+        end = t if last[t] else end
+        episode_end[t] = end
+    summed, discount = np.zeros(n), np.ones(n)
+    bootstrap = np.arange(n)
+    for k in range(n_step):
+        inside = np.arange(n) + k <= episode_end
+        index = np.minimum(np.arange(n) + k, n - 1)
+        summed += np.where(inside, discount * rewards[index], 0.0)
+        bootstrap = np.where(inside, index, bootstrap)
+        discount = np.where(inside, discount * GAMMA, discount)
+    return summed, bootstrap, discount
 
 
 def main() -> None:
@@ -160,6 +191,9 @@ def main() -> None:
     )
     parser.add_argument("--fit-steps", type=int, default=30000, help="transitions for --fit-controller-q")
     parser.add_argument("--fit-iterations", type=int, default=2000, help="fitted Q iterations for --fit-controller-q")
+    parser.add_argument(
+        "--fit-n-step", type=int, nargs="+", default=[1], help="n of the fit's n-step targets (one fit per n)"
+    )
     parser.add_argument("models", nargs="*", help="LABEL=ZIP: BDPI models with privileged critics")
     args = parser.parse_args()
     models = [(m.split("=", 1) if "=" in m else (m, m)) for m in args.models]
@@ -204,11 +238,12 @@ def main() -> None:
             f"{press_on[costly].mean() if costly.any() else float('nan'):.2f})"
         )
 
-    if args.fit_controller_q is not None:
-        q = fit_controller_q(args.fit_controller_q, args.fit_steps, args.fit_iterations, args.seed + 1000)
+    for n_step in args.fit_n_step if args.fit_controller_q is not None else []:
+        key = args.fit_controller_q
+        q = fit_controller_q(key, args.fit_steps, args.fit_iterations, args.seed + 1000, n_step)
         with th.no_grad():
-            press_on = (q(th.as_tensor(states[args.fit_controller_q])).argmax(dim=1) == ACCELERATE_BOTH).numpy()
-        report(f"the greedy controller's Q, fitted offline on {args.fit_controller_q}", press_on)
+            press_on = (q(th.as_tensor(states[key])).argmax(dim=1) == ACCELERATE_BOTH).numpy()
+        report(f"the greedy controller's Q, fitted offline on {key}, {n_step}-step targets", press_on)
     for label, path in models:
         model = BDPI.load(path, device="cpu")
         if critics_input(model) not in states:

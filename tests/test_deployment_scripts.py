@@ -244,3 +244,29 @@ def test_fitted_controller_q_reads_the_entry_and_is_seeded():
         assert q(states).shape == (2, 5)
         th.testing.assert_close(q(states), again(states))  # same seed, same transitions and fit
         assert not th.allclose(q(states), other(states))
+
+
+def test_n_step_targets_stay_inside_their_episode():
+    turn_rollouts = benchmark_module("turn_rollouts")
+    rewards, last = np.arange(1.0, 7.0), np.array([0, 0, 1, 0, 0, 1], dtype=bool)  # two episodes of 3
+    summed, bootstrap, discount = turn_rollouts.n_step_returns(rewards, last, n_step=2)
+    g = turn_rollouts.GAMMA
+    np.testing.assert_allclose(summed, [1 + 2 * g, 2 + 3 * g, 3, 4 + 5 * g, 5 + 6 * g, 6])
+    np.testing.assert_array_equal(bootstrap, [1, 2, 2, 4, 5, 5])  # never the next episode's states
+    np.testing.assert_allclose(discount, [g**2, g**2, g, g**2, g**2, g])
+    one_step = turn_rollouts.n_step_returns(rewards, last, n_step=1)  # the plain fitted-Q target
+    np.testing.assert_allclose(one_step[0], rewards)
+    np.testing.assert_array_equal(one_step[1], np.arange(6))
+
+
+def test_stochastic_deployment_samples_the_actor_reproducibly(tmp_path):
+    env = gym.make("EpuckCamera-v0", camera_width=16, camera_height=12)
+    BDPI("CnnPolicy", env, n_critics=2, seed=0).save(tmp_path / "camera.zip")  # untrained: a spread-out actor
+    zip_path, sampled, greedy = tmp_path / "camera.zip", tmp_path / "sampled.csv", tmp_path / "greedy.csv"
+    common = ("--poses", "2", "--steps", "20")
+    run("deployed_actions.py", f"a={zip_path}", f"b={zip_path}", *common, "--stochastic", "--csv", str(sampled))
+    run("deployed_actions.py", f"a={zip_path}", *common, "--csv", str(greedy))
+    sampled_rows = {row["model"]: row["per pose"] for row in csv.DictReader(sampled.open())}
+    greedy_rows = {row["model"]: row["per pose"] for row in csv.DictReader(greedy.open())}
+    assert sampled_rows["a"] == sampled_rows["b"]  # each model's samples start from the same seed
+    assert sampled_rows["a"] != greedy_rows["a"]  # and they are samples, not the greedy action

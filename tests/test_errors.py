@@ -41,7 +41,7 @@ def test_a_batch_larger_than_the_buffer_is_drawn_with_replacement_as_sb3_does():
     model = BDPI("MlpPolicy", IdentityEnv(2), n_critics=2, batch_size=64, buffer_size=20, learning_starts=8)
     model.learn(40)
     assert np.isfinite(model.logger.name_to_value["train/critic_loss"])
-    for sampling in ("independent", "bootstrap"):
+    for sampling in ("independent", "bootstrap", "masks"):
         BDPI("MlpPolicy", IdentityEnv(2), n_critics=2, batch_size=64, buffer_size=20, critic_sampling=sampling).learn(
             300
         )

@@ -3,6 +3,7 @@
 import copy
 import math
 
+import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
@@ -167,3 +168,29 @@ def test_reusing_the_first_forward_gives_the_same_update(actor_update):
         fits.fit_actor(obs, q_target, advice, 0.05, 0.0, 2, groups, pi=pi)
         ends.append({k: v.clone() for k, v in policy.state_dict().items()})
     assert all(th.equal(ends[0][k], ends[1][k]) for k in ends[0])
+
+
+def test_masks_keep_each_critic_on_its_own_half_of_the_buffer(tmp_path):
+    from sb3_bdpi.bdpi.masks import critic_masks
+
+    model = BDPI("MlpPolicy", "CartPole-v1", seed=0, critic_sampling="masks", **TINY)
+    model.learn(TINY["learning_starts"] + 2)
+    np.random.seed(1)
+    batch, rows = model._sample_minibatches(model.batch_size)
+    np.random.seed(1)  # the same draw: the positions behind the batch's rows
+    _, positions = model.replay_buffer.sample_with_positions(model.batch_size)
+    th.testing.assert_close(batch.observations, model.replay_buffer._get_samples(positions).observations)
+    masks = critic_masks(positions, model.n_critics, model.mask_key)
+    assert rows.shape == (model.n_critics, model.batch_size)
+    for critic in range(model.n_critics):  # every row a critic learns from is one its mask admits
+        assert masks[critic, rows[critic].numpy()].all()
+    assert not all(np.array_equal(masks[0], other) for other in masks[1:])  # each critic its own half
+    many = critic_masks(np.arange(100_000), model.n_critics, model.mask_key)
+    assert 0.49 < many.mean() < 0.51 and abs(np.corrcoef(many[0], many[1])[0, 1]) < 0.02
+    # a transition's mask is fixed while it is stored, and a saved model keeps its masks
+    np.testing.assert_array_equal(critic_masks(positions, model.n_critics, model.mask_key), masks)
+    model.save(tmp_path / "masks.zip")
+    loaded = BDPI.load(tmp_path / "masks.zip")
+    assert loaded.mask_key == model.mask_key and loaded.critic_sampling == "masks"
+    other = BDPI("MlpPolicy", "CartPole-v1", seed=1, critic_sampling="masks", **TINY)
+    assert not np.array_equal(critic_masks(positions, other.n_critics, other.mask_key), masks)

@@ -21,6 +21,7 @@ except ImportError:  # pragma: no cover
     from stable_baselines3.common.utils import get_schedule_fn as as_schedule
 
 from sb3_bdpi.bdpi.fits import BACKENDS, PyTorchFits, make_fits
+from sb3_bdpi.bdpi.masks import critic_masks, masked_rows
 from sb3_bdpi.bdpi.policies import BDPIPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
 from sb3_bdpi.bdpi.targets import critic_target
 from sb3_bdpi.common.buffers import AdvisedDictReplayBuffer, AdvisedReplayBuffer
@@ -32,7 +33,7 @@ from sb3_bdpi.common.transfer import Transfer
 
 SelfBDPI = TypeVar("SelfBDPI", bound="BDPI")
 ACTOR_UPDATES = ("sequential", "joint")
-CRITIC_SAMPLINGS = ("auto", "independent", "bootstrap")
+CRITIC_SAMPLINGS = ("auto", "independent", "bootstrap", "masks")
 
 
 class BDPI(OffPolicyAlgorithm):
@@ -75,7 +76,11 @@ class BDPI(OffPolicyAlgorithm):
         encoded once for all critics, N_c times fewer frames through a CNN, at the price of less
         independent critics (they share most of their samples). ``"auto"`` (the default):
         ``"bootstrap"`` when the critics' or the actor's features extractor has parameters (a
-        CNN, where encoding frames is most of the step), ``"independent"`` otherwise (MLPs on vectors)
+        CNN, where encoding frames is most of the step), ``"independent"`` otherwise (MLPs on vectors).
+        ``"masks"`` (Bootstrapped DQN's per-head masks, beyond the papers): one minibatch as
+        ``"bootstrap"``, and every critic resamples only the transitions its Bernoulli(1/2) mask
+        admits, fixed per stored transition (:mod:`sb3_bdpi.bdpi.masks`): each critic learns from
+        its own half of the buffer over the whole run, at the bootstrap step's cost
     :param n_critic_iterations: N_t, iterations of (swap Q^A and Q^B, compute the target, fit Q^A)
         per training epoch
     :param critic_alpha: alpha of the critic update (Eq. 1), how far the target of the taken action
@@ -287,6 +292,9 @@ class BDPI(OffPolicyAlgorithm):
         if self.critic_observation_space is not None:
             del self.policy_kwargs["critic_observation_space"]
             self.replay_buffer.keep_critic_observations(self.critic_observation_space.shape)  # type: ignore[union-attr]
+        if getattr(self, "mask_key", None) is None:  # a loaded model keeps its critics' masks
+            # From the seed, not the global generator, so that no other seeded run changes
+            self.mask_key = self.seed % 2**62 if self.seed is not None else int(np.random.default_rng().integers(2**62))
         lr = self.learning_rate if self.actor_learning_rate is None else self.actor_learning_rate
         self.actor_lr_schedule = as_schedule(lr)
         given = {key: self.__dict__.pop(key) for key in ("advisor", "advisor_obs_key") if key in self.__dict__}
@@ -514,6 +522,10 @@ class BDPI(OffPolicyAlgorithm):
         buffer = self.replay_buffer
         if self.critic_sampling == "independent":
             return buffer.sample(self.n_critics * batch_size, env=self._vec_normalize_env), None  # type: ignore[union-attr]
+        if self.critic_sampling == "masks":
+            batch, positions = buffer.sample_with_positions(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            masks = critic_masks(positions, self.n_critics, self.mask_key)
+            return batch, masked_rows(masks, batch_size, self.device)
         batch = buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
         return batch, th.randint(batch_size, (self.n_critics, batch_size), device=self.device)
 

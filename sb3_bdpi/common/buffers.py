@@ -126,6 +126,17 @@ class _AdviceStorage:
         advice = np.asarray(advice, dtype=np.float32).reshape(self.n_envs, self.n_actions)  # type: ignore[attr-defined]
         self.advice[self.pos] = advice  # type: ignore[attr-defined]
 
+    def sample_with_positions(self, batch_size: int, env: VecNormalize | None = None) -> tuple[Any, np.ndarray]:
+        """``sample()``, and the buffer position of each sampled transition (per-critic masks
+        are keyed by it). The positions are drawn as SB3's ``sample()`` draws them."""
+        if self.optimize_memory_usage and self.full:  # type: ignore[attr-defined]
+            # SB3 skips self.pos, whose next observation is not stored yet
+            inds = (np.random.randint(1, self.buffer_size, size=batch_size) + self.pos) % self.buffer_size  # type: ignore[attr-defined]
+        else:
+            upper_bound = self.buffer_size if self.full else self.pos  # type: ignore[attr-defined]
+            inds = np.random.randint(0, upper_bound, size=batch_size)
+        return self._get_samples(inds, env=env), inds  # type: ignore[attr-defined]
+
     def _sample_rows(self, batch_inds: np.ndarray) -> np.ndarray:
         # The env of each sample, drawn as SB3 draws it, so that seeded runs sample the same rows
         return np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))  # type: ignore[attr-defined]

@@ -6,7 +6,8 @@ Usage:
     [--poses 10] [--steps 2000] [--seed 0] [--csv out.csv] [--stochastic]
 
 A policy is "deployed" when it acts alone: ``predict(deterministic=True)``, no advisor, as the
-zoo's evaluation does (``--stochastic``: sampling from its actor, still alone). Each model gets, on the frame size it was trained on:
+zoo's evaluation does (``--stochastic``: sampling from its actor, still alone). Each model gets,
+on the frame size it was trained on:
 
 - **return** on ``--poses`` fixed start poses (env seeds 1000, 1001, ...: the same poses for
   every model, since a seeded reset does not depend on earlier episodes), 500-step episodes;

@@ -2,6 +2,7 @@
 
 Usage: python benchmarks/turn_rollouts.py [--episodes 10] [--branches 20] [--horizon 460] [--seed 0]
        [--fit-controller-q KEY [--fit-steps 30000] [--fit-iterations 2000] [--fit-n-step 1 ...]]
+       [--predict KEY ...]
        [LABEL=ZIP ...]  # BDPI models whose critics read info["proximity"], ["proximity_and_wheels"] or ["state"]
 
 ``deployed_actions.py``'s "critics forward near walls" counts the probe states where the
@@ -22,7 +23,9 @@ The branches run ``--horizon`` 460 steps by default, past the episode's 500-step
 the critics' return has no end (time limits bootstrap): gamma^460 < 0.01 of it is left out (100
 steps, the earlier default, left 0.37 out). ``--fit-controller-q KEY`` also scores the critics'
 easiest version of the problem: Q of the greedy controller itself, fitted offline on
-``info[KEY]`` of 30,000 controller-driven transitions (``fit_controller_q``).
+``info[KEY]`` of 30,000 controller-driven transitions (``fit_controller_q``). ``--predict KEY ...``
+asks whether any learner could do better: how well ``info[KEY]`` predicts the rollouts' label,
+cross-validated (``predictable``).
 """
 
 from __future__ import annotations
@@ -174,6 +177,41 @@ def n_step_returns(rewards: np.ndarray, last: np.ndarray, n_step: int) -> tuple[
     return summed, bootstrap, discount
 
 
+def predictable(
+    x: np.ndarray, better: np.ndarray, folds: int = 5, seed: int = 0, steps: int = 2000
+) -> dict[str, float]:
+    """How well the label "pressing on is at least as good" follows from a state's ``x``: the
+    cross-validated accuracy (``folds`` folds) of the nearest neighbour's label (is the label the
+    same in states that look alike?) and of an MLP classifier of two hidden layers of 100 (a
+    critic-sized network, fitted on the labels directly rather than by bootstrapping), against
+    always predicting the majority label of the training folds."""
+    rng = np.random.default_rng(seed)
+    fold_of = rng.permutation(len(x)) % folds
+    x = (x - x.mean(axis=0)) / (x.std(axis=0) + 1e-6)  # comparable scales for the distances
+    hits = {"nearest neighbour": 0, "MLP classifier": 0, "majority": 0}
+    for fold in range(folds):
+        train, test = fold_of != fold, fold_of == fold
+        distances = ((x[test][:, None, :] - x[train][None, :, :]) ** 2).sum(axis=-1)
+        hits["nearest neighbour"] += int((better[train][distances.argmin(axis=1)] == better[test]).sum())
+        hits["majority"] += int((better[test] == (better[train].mean() >= 0.5)).sum())
+        with th.random.fork_rng():
+            th.manual_seed(seed + fold)
+            net = th.nn.Sequential(
+                th.nn.Linear(x.shape[1], 100), th.nn.Tanh(), th.nn.Linear(100, 100), th.nn.Tanh(), th.nn.Linear(100, 1)
+            )
+            inputs, labels = th.as_tensor(x[train]).float(), th.as_tensor(better[train]).float()
+            optimizer = th.optim.Adam(net.parameters(), 1e-3)
+            for _ in range(steps):  # full-batch Adam steps
+                loss = th.nn.functional.binary_cross_entropy_with_logits(net(inputs).squeeze(1), labels)
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step()
+            with th.no_grad():
+                predicted = (net(th.as_tensor(x[test]).float()).squeeze(1) > 0).numpy()
+        hits["MLP classifier"] += int((predicted == better[test]).sum())
+    return {name: count / len(x) for name, count in hits.items()}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=int, default=10)
@@ -193,6 +231,14 @@ def main() -> None:
     parser.add_argument("--fit-iterations", type=int, default=2000, help="fitted Q iterations for --fit-controller-q")
     parser.add_argument(
         "--fit-n-step", type=int, nargs="+", default=[1], help="n of the fit's n-step targets (one fit per n)"
+    )
+    parser.add_argument(
+        "--predict",
+        metavar="KEY",
+        nargs="+",
+        default=[],
+        choices=ENTRIES,
+        help="also say how well info[KEY] of a state predicts its label, cross-validated (predictable)",
     )
     parser.add_argument("models", nargs="*", help="LABEL=ZIP: BDPI models with privileged critics")
     args = parser.parse_args()
@@ -238,6 +284,12 @@ def main() -> None:
             f"{press_on[costly].mean() if costly.any() else float('nan'):.2f})"
         )
 
+    for key in args.predict:
+        scores = predictable(states[key], better, seed=args.seed)
+        print(
+            f"label predicted from {key}, 5-fold cross-validated: "
+            + ", ".join(f"{name} {accuracy:.2f}" for name, accuracy in scores.items())
+        )
     for n_step in args.fit_n_step if args.fit_controller_q is not None else []:
         key = args.fit_controller_q
         q = fit_controller_q(key, args.fit_steps, args.fit_iterations, args.seed + 1000, n_step)

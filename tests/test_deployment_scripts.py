@@ -270,3 +270,14 @@ def test_stochastic_deployment_samples_the_actor_reproducibly(tmp_path):
     greedy_rows = {row["model"]: row["per pose"] for row in csv.DictReader(greedy.open())}
     assert sampled_rows["a"] == sampled_rows["b"]  # each model's samples start from the same seed
     assert sampled_rows["a"] != greedy_rows["a"]  # and they are samples, not the greedy action
+
+
+def test_predictable_tells_a_learnable_label_from_a_coin():
+    turn_rollouts = benchmark_module("turn_rollouts")
+    rng = np.random.default_rng(0)
+    states = rng.normal(size=(200, 4)).astype(np.float32)
+    learnable = turn_rollouts.predictable(states, states[:, 0] > 0.3, steps=300)  # a function of the state
+    coin = turn_rollouts.predictable(states, rng.random(200) < 0.6, steps=300)  # independent of it
+    assert learnable["MLP classifier"] > 0.85 and learnable["nearest neighbour"] > 0.75
+    assert learnable["MLP classifier"] > learnable["majority"] + 0.15
+    assert coin["MLP classifier"] < coin["majority"] + 0.1 and coin["nearest neighbour"] < coin["majority"] + 0.1

@@ -11,7 +11,8 @@ each distinct frame encoded once); the same with one encoder for actor and criti
 deployment profile's input); on 4 frames with privileged critics (``critic_obs_key="proximity"``:
 the critics an MLP on the proximity readings), with 1 and with 20 critic epochs (the deployment
 profile), and that with per-critic masks (``critic_sampling="masks"``); with the
-parameter-free PooledImageExtractor (a 12x16 thumbnail of the 64x48 frame); and with a 16x12 camera whose pixels are the features (the experiment's CPU profile).
+parameter-free PooledImageExtractor (a 12x16 thumbnail of the 64x48 frame); and with a 16x12
+camera whose pixels are the features (the experiment's CPU profile).
 The bare env step rate (64x48) is printed as the baseline, and each rate as a fraction of it.
 """
 

@@ -529,7 +529,12 @@ def test_an_interrupted_grid_leaves_no_job_running(tmp_path, stop):
         "import subprocess, sys, time; "
         "subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(121)']); time.sleep(120)"
     )
+    # The runner as a terminal's foreground starts it: a suite launched in the background (`make
+    # test &`, nohup) inherits SIGINT ignored, and Python then installs no KeyboardInterrupt
+    # handler, so Ctrl-C could not reach the runner at all (the test failed only that way)
     code = (
+        "import signal; signal.signal(signal.SIGINT, signal.default_int_handler); "
+        "signal.signal(signal.SIGTERM, signal.SIG_DFL); "
         "from pathlib import Path; from sb3_bdpi.experiments import grid; "
         "grid.run([grid.Job(f'sleep {i}', Path(__import__('sys').argv[1]) / str(i), "
         f"['-c', {job!r}]) for i in range(2)], parallel=2)"

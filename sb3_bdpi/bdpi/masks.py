@@ -5,7 +5,8 @@ head learns only from the transitions its mask admits: over a run the heads see 
 halves of the buffer, which keeps them diverse. Here the mask of a transition is a hash of its
 position in the replay buffer and of a key drawn once per model, so nothing is stored beside the
 buffer and a saved model keeps its masks (a transition that later overwrites a position gets
-that position's mask: the masks stay independent of what the transitions hold).
+that position's mask: the masks stay independent of what the transitions hold). With several
+envs, the transitions that the envs store at one position share its masks.
 """
 
 from __future__ import annotations

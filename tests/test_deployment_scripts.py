@@ -281,3 +281,32 @@ def test_predictable_tells_a_learnable_label_from_a_coin():
     assert learnable["MLP classifier"] > 0.85 and learnable["nearest neighbour"] > 0.75
     assert learnable["MLP classifier"] > learnable["majority"] + 0.15
     assert coin["MLP classifier"] < coin["majority"] + 0.1 and coin["nearest neighbour"] < coin["majority"] + 0.1
+
+
+def test_actor_averages_leave_the_run_alone_and_save_each_average(tmp_path):
+    averages_module = benchmark_module("actor_averages")
+
+    def train(callback=None) -> BDPI:
+        env = gym.make("EpuckProximity-v0")
+        model = BDPI("MlpPolicy", env, n_critics=2, learning_starts=20, critic_epochs=2, actor_epochs=2, seed=0)
+        return model.learn(60, callback=callback)
+
+    start = BDPI("MlpPolicy", gym.make("EpuckProximity-v0"), n_critics=2, seed=0).policy.actor.state_dict()
+    plain = train()
+    averaged = train(averages_module.ActorAverages([1.0, 0.01], str(tmp_path)))
+    for name, value in plain.policy.state_dict().items():  # the run trains as it would without it
+        assert th.equal(value, averaged.policy.state_dict()[name]), name
+    last = BDPI.load(tmp_path / "actor_average_1.zip").policy
+    slow = BDPI.load(tmp_path / "actor_average_0.01.zip").policy
+    trained = 0
+    for name, value in plain.policy.actor.state_dict().items():
+        assert th.equal(last.actor.state_dict()[name], value)  # tau 1: the final actor itself
+        moved, travelled = (slow.actor.state_dict()[name] - start[name]).norm(), (value - start[name]).norm()
+        if travelled > 0:  # (input weights of readings that stayed 0 get no gradient)
+            trained += 1
+            assert 0 < moved < 0.5 * travelled  # tau 0.01 over 40 updates: most of the way still to go
+    assert trained >= 2
+    for name, value in plain.policy.critic.state_dict().items():
+        assert th.equal(slow.critic.state_dict()[name], value)  # only the actor is averaged
+    with pytest.raises(ValueError, match="taus"):
+        averages_module.ActorAverages([0.0], str(tmp_path))

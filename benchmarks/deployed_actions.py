@@ -11,6 +11,8 @@ on the frame size it was trained on:
 
 - **return** on ``--poses`` fixed start poses (env seeds 1000, 1001, ...: the same poses for
   every model, since a seeded reset does not depend on earlier episodes), 500-step episodes;
+- the return's two terms, per episode: **forward** actions ("accelerate both", +1 each) and
+  **penalty steps** (within the penalty distance of a wall, -1 each): where a policy loses return;
 - the share of **probe states** given each action. The probe states are collected once per
   frame size by driving the room with the scripted BraitenbergController (sampled, plus 10%
   uniformly random actions, so the robot also meets walls head-on and the states cover the
@@ -51,6 +53,7 @@ import torch as th
 import epuck_gym
 from epuck_gym import POSE_SEED, controller_states, evaluate_fixed_poses
 from epuck_gym.envs.task import ACTION_NAMES
+from epuck_gym.evaluation import FixedPoseEvaluation
 from sb3_bdpi import BDPI
 from sb3_bdpi.common.wrappers import StackedFrames
 
@@ -107,9 +110,19 @@ def probe_states(env_id: str, frozen_kwargs: tuple, steps: int, seed: int) -> tu
     return obs, {"proximity": proximity, "proximity_and_wheels": readings_and_wheels, "state": state}
 
 
-def return_columns(returns: np.ndarray) -> dict[str, float | str]:
-    """Mean and worst return, and each pose's (in the CSV: which poses a policy fails from)."""
-    return {"return": returns.mean(), "min": returns.min(), "per pose": " ".join(f"{r:.0f}" for r in returns)}
+def return_columns(evaluation: FixedPoseEvaluation) -> dict[str, float | str]:
+    """Mean and worst return, each pose's (in the CSV: which poses a policy fails from), and the
+    return's two terms per episode: the task pays +1 per "accelerate both" and -1 per step within
+    the penalty distance of a wall, so the penalty steps are the forward actions minus the return."""
+    returns = evaluation.returns
+    forward = float(np.sum(evaluation.actions == FORWARD)) / len(returns)
+    return {
+        "return": returns.mean(),
+        "min": returns.min(),
+        "forward per episode": forward,
+        "penalty steps per episode": forward - float(returns.mean()),
+        "per pose": " ".join(f"{r:.0f}" for r in returns),
+    }
 
 
 def action_columns(actions: np.ndarray, controller_actions: np.ndarray) -> dict[str, float]:
@@ -212,8 +225,8 @@ def main() -> None:
         if key not in baselines_done:
             baselines_done.add(key)
             for name, policy in baselines(controller, args.seed):
-                returns = evaluate_fixed_poses(env_id, policy, args.poses, args.pose_seed, **kwargs).returns
-                row = {"model": name, "env": where} | return_columns(returns)
+                evaluation = evaluate_fixed_poses(env_id, policy, args.poses, args.pose_seed, **kwargs)
+                row = {"model": name, "env": where} | return_columns(evaluation)
                 if name == "BraitenbergController (greedy)":  # what it does in the probe states, for scale
                     row |= action_columns(controller_actions, controller_actions)
                 rows.append(row)
@@ -225,15 +238,16 @@ def main() -> None:
 
         n_stack = stacked_frames(model)
         env = StackedFrames(gym.make(env_id, **kwargs), n_stack) if n_stack > 1 else gym.make(env_id, **kwargs)
-        returns = evaluate_fixed_poses(env, deployed, args.poses, args.pose_seed).returns
+        evaluation = evaluate_fixed_poses(env, deployed, args.poses, args.pose_seed)
         env.close()
         seen = stack_probe_frames(obs, n_stack) if n_stack > 1 else obs
         actions, _ = model.predict(seen, deterministic=True)
-        row = {"model": label, "env": where} | return_columns(returns)
+        row = {"model": label, "env": where} | return_columns(evaluation)
         row |= action_columns(np.asarray(actions), controller_actions)
         rows.append(row | critics_columns(model, seen, entries, controller_actions != FORWARD))
         print(f"done: {label}", flush=True)
-    columns = ["model", "env", "return", "min", *ACTION_NAMES, "turns or brakes", "agrees"]
+    columns = ["model", "env", "return", "min", "forward per episode", "penalty steps per episode"]
+    columns += [*ACTION_NAMES, "turns or brakes", "agrees"]
     columns += ["critics agree", "critics forward", "critics forward near walls"]
     poses = f"{args.poses} fixed start poses (env seeds {args.pose_seed}..)"
     poses += ", models sampling from their actor" if args.stochastic else ""

@@ -2,12 +2,13 @@
 # with transfer from a proximity-sensor advisor (acting and learning time), its critics reading
 # the proximity readings (privileged critics: only the actor, on the camera, is deployed). The same
 # values as sb3_bdpi.CAMERA_SETTINGS and CAMERA_FRAME_STACK. Evidence: docs/results.md, "Can the
-# student outgrow its teacher?": over 5 test seeds (2-6), deployed alone (greedy, no advisor) on
-# the 10 fixed start poses it scores 262.6 +- 35.3 (236.0, 229.2, 273.9, 280.0, 293.9; no pose of
-# 50 below 0), above behaviour cloning (208.9 +- 56.0, 3 of 50) and DAgger (231.1 +- 30.0, 1 of 50)
-# of the same teacher, 5% below the teacher itself (the controller: 276.4 greedy, 264.9 sampled);
-# on 20 unseen poses (env seeds 3000-3019) 233.0 +- 17.2, 2 of 100 below 0.
-# With critics on the frames (the previous profile) it scored 227.4 +- 47.0 (1 of 50 below 0).
+# student outgrow its teacher?": over 10 test seeds (2-6, 13-17), deployed alone (greedy, no
+# advisor) on the 10 fixed start poses it scores 241.0 +- 24.1 (3 poses of 100 below 0; seeds 2-6
+# alone 262.6, 13-17 alone 219.4), above behaviour cloning (213.2 +- 24.8, 5 of 100) and DAgger
+# (205.6 +- 32.4, 5 of 100) of the same teacher, 13% below the teacher itself (the controller:
+# 276.4 greedy, 264.9 sampled); on 20 unseen poses (env seeds 3000-3019) 206.2 +- 28.5, 15 of 200
+# below 0, level with behaviour cloning (203.5). With critics on the frames (the previous
+# profile) it scored 227.4 +- 47.0 over 5 seeds (1 of 50 below 0).
 #   python -m sb3_bdpi.train --algo bdpi --env EpuckCamera-v0 --conf-file bdpi_camera_deploy
 #   python benchmarks/deployed_actions.py logs/bdpi/EpuckCamera-v0_1/EpuckCamera-v0.zip
 # Default advisor: the env package's scripted Braitenberg controller (276 deployed greedy on the
@@ -46,7 +47,8 @@ EpuckCamera-v0:
   # could only follow its teacher. On the selection poses (seeds 1 and 12, 10,000 steps): 182.2
   # with 1 critic epoch, 220.9 with the paper's proximity epochs (20), against 170.8 for camera
   # critics; their critics then turn in 17-24% of the probe states. Test seeds 2-6, fixed poses:
-  # 262.6 (above). The step: 1.66-1.83x that of critics on the frames (bench_camera.py, alone).
+  # 262.6, and 241.0 over 10 (above). The step: 1.66-1.83x that of critics on the frames
+  # (bench_camera.py, alone).
   critic_obs_key: 'proximity'
   critic_epochs: 20
   # The paper's camera epochs for the actor: 1 per step.

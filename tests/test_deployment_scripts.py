@@ -67,6 +67,10 @@ def test_deployed_actions_measures_a_model_beside_its_baselines(tmp_path):
     assert float(greedy["agrees"]) == 1.0
     assert float(greedy["turns or brakes"]) == pytest.approx(1.0 - float(greedy["accelerate both"]))
     assert float(rows["always accelerate both"]["return"]) >= float(rows["always accelerate both"]["min"])
+    assert float(rows["always accelerate both"]["forward per episode"]) == 500  # every step of every episode
+    for row in rows.values():  # the return's two terms: +1 per forward action, -1 per step near a wall
+        forward, penalty = float(row["forward per episode"]), float(row["penalty steps per episode"])
+        assert 0 <= penalty <= 500 and forward - penalty == pytest.approx(float(row["return"]))
     per_pose = [float(r) for r in model["per pose"].split()]  # one return per pose, in the CSV
     assert len(per_pose) == 2 and np.mean(per_pose) == pytest.approx(float(model["return"]), abs=0.5)
 

@@ -46,15 +46,17 @@ class ActorAverages(BaseCallback):
         return True
 
     def _update(self) -> None:
-        if self.model._n_updates == self._seen_updates:  # no actor update since the last step
+        new_updates = self.model._n_updates - self._seen_updates
+        if new_updates == 0:  # no actor update since the last step
             return
         self._seen_updates = self.model._n_updates
         with th.no_grad():
             state = self.model.policy.actor.state_dict()
             for tau, average in zip(self.taus, self.averages):
+                weight = 1.0 - (1.0 - tau) ** new_updates  # k updates seen at once (gradient_steps > 1)
                 for name, value in state.items():
                     if value.is_floating_point():
-                        average[name].lerp_(value, tau)
+                        average[name].lerp_(value, weight)
                     else:
                         average[name].copy_(value)
 

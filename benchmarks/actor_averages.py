@@ -22,6 +22,7 @@ from pathlib import Path
 
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.utils import polyak_update
 
 
 class ActorAverages(BaseCallback):
@@ -50,15 +51,13 @@ class ActorAverages(BaseCallback):
         if new_updates == 0:  # no actor update since the last step
             return
         self._seen_updates = self.model._n_updates
-        with th.no_grad():
-            state = self.model.policy.actor.state_dict()
-            for tau, average in zip(self.taus, self.averages):
-                weight = 1.0 - (1.0 - tau) ** new_updates  # k updates seen at once (gradient_steps > 1)
-                for name, value in state.items():
-                    if value.is_floating_point():
-                        average[name].lerp_(value, weight)
-                    else:
-                        average[name].copy_(value)
+        state = self.model.policy.actor.state_dict()
+        weights = [name for name, value in state.items() if value.is_floating_point()]
+        for tau, average in zip(self.taus, self.averages):
+            # k updates seen at once (gradient_steps > 1) count as k Polyak steps
+            polyak_update([state[n] for n in weights], [average[n] for n in weights], 1.0 - (1.0 - tau) ** new_updates)
+            for name in state.keys() - set(weights):  # counters such as a batch norm's: the actor's own
+                average[name].copy_(state[name])
 
     def _on_training_end(self) -> None:
         self._update()  # the update after the last step

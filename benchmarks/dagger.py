@@ -1,7 +1,7 @@
 """DAgger (Ross et al., 2011) of the camera student on the same teacher: the baseline a user would
 pick instead of BDPI with transfer.
 
-Usage: python benchmarks/dagger.py --out dagger.zip [--steps 15000] [--rounds 5] [--seed 0]
+Usage: python benchmarks/dagger.py --out dagger.zip [--steps 15000] [--rounds 5] [--seed 0] [--camera-fov 56]
 then:  python benchmarks/deployed_actions.py dagger.zip
 
 A short DAgger written for this benchmark (the ``imitation`` library pins stable-baselines3 2.2
@@ -29,14 +29,14 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-from imitation_ceiling import advised_frames, camera_actor, fit_to_advice
+from imitation_ceiling import add_camera_fov_argument, advised_frames, camera_actor, camera_kwargs, fit_to_advice
 
 import epuck_gym
 
 
-def student_frames(model, steps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+def student_frames(model, steps: int, seed: int, **env_kwargs) -> tuple[np.ndarray, np.ndarray]:
     """Frames of episodes the student drives alone (greedy), with the teacher's probabilities there."""
-    env = gym.make("EpuckCamera-v0")
+    env = gym.make("EpuckCamera-v0", **env_kwargs)
     frames, proximity = [], []
     obs, info = env.reset(seed=seed)
     for _ in range(steps):
@@ -58,17 +58,19 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=6, help="epochs over the aggregate dataset per round")
     parser.add_argument("--random-share", type=float, default=0.1, help="random actions in the teacher's round")
     parser.add_argument("--seed", type=int, default=0)
+    add_camera_fov_argument(parser)
     args = parser.parse_args()
     if args.rounds < 1 or args.steps < args.rounds:
         parser.error("need --rounds >= 1 and --steps >= --rounds")
     per_round = args.steps // args.rounds
-    model = camera_actor(args.seed)
+    camera = camera_kwargs(args)
+    model = camera_actor(args.seed, **camera)
     start = time.perf_counter()
-    frames, advice = advised_frames(per_round, args.seed, args.random_share)
+    frames, advice = advised_frames(per_round, args.seed, args.random_share, **camera)
     optimizer = None
     for round_ in range(args.rounds):
         if round_ > 0:  # the student drives: frames of its own states, labelled by the teacher
-            new_frames, new_advice = student_frames(model, per_round, seed=args.seed + 100 * round_)
+            new_frames, new_advice = student_frames(model, per_round, seed=args.seed + 100 * round_, **camera)
             frames, advice = np.concatenate([frames, new_frames]), np.concatenate([advice, new_advice])
         print(f"round {round_ + 1}/{args.rounds}: {len(frames)} labelled frames", flush=True)
         optimizer = fit_to_advice(

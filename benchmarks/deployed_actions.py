@@ -4,6 +4,7 @@ Usage:
     python benchmarks/deployed_actions.py results/paper            # every final model of an experiment
     python benchmarks/deployed_actions.py run1/best_model.zip ...  # any BDPI zips, or LABEL=ZIP
     [--poses 10] [--steps 2000] [--seed 0] [--csv out.csv] [--stochastic]
+    [--env-kwargs camera_fov:120]                                 # a problem the models were trained on
 
 A policy is "deployed" when it acts alone: ``predict(deterministic=True)``, no advisor, as the
 zoo's evaluation does (``--stochastic``: sampling from its actor, still alone). Each model gets,
@@ -41,6 +42,7 @@ run on EpuckProximity-v0 from the same poses.
 from __future__ import annotations
 
 import argparse
+import ast
 import csv
 import functools
 from collections.abc import Callable
@@ -71,6 +73,17 @@ def env_kwargs(model: BDPI) -> tuple[str, dict]:
         return "EpuckProximity-v0", {"observe_wheel_speeds": True} if proximity_reading(model) > N_RAYS else {}
     height, width = shape[1:] if channels_first(shape) else shape[:2]
     return "EpuckCamera-v0", {"camera_width": int(width), "camera_height": int(height)}
+
+
+def env_kwarg(text: str) -> tuple[str, object]:
+    """One ``--env-kwargs`` entry, ``KEY:VALUE`` as the zoo writes it (the value a Python literal)."""
+    key, sep, value = text.partition(":")
+    if not sep or not key.isidentifier():
+        raise argparse.ArgumentTypeError(f"--env-kwargs entries are KEY:VALUE, got {text!r}")
+    try:
+        return key, ast.literal_eval(value)
+    except (ValueError, SyntaxError) as error:
+        raise argparse.ArgumentTypeError(f"--env-kwargs {key}: {value!r} is not a Python literal") from error
 
 
 def channels_first(shape: tuple[int, ...]) -> bool:
@@ -207,6 +220,14 @@ def main() -> None:
         help="deploy sampling from the actor (predict(deterministic=False), seeded by --seed), as the zoo's "
         "enjoy --stochastic; the probe-state actions stay greedy",
     )
+    parser.add_argument(
+        "--env-kwargs",
+        type=env_kwarg,
+        nargs="+",
+        default=[],
+        help="env arguments the models were trained with that their observation space does not show "
+        "(KEY:VALUE, as the zoo's --env-kwargs; e.g. camera_fov:120); they apply to the baselines too",
+    )
     args = parser.parse_args()
     models = find_models(args.paths)
     th.set_num_threads(1)
@@ -216,11 +237,13 @@ def main() -> None:
     for label, path in models:
         model = BDPI.load(path, device="cpu")
         env_id, kwargs = env_kwargs(model)
+        kwargs |= dict(args.env_kwargs)
         key = (env_id, tuple(sorted(kwargs.items())))
         obs, entries = probe_states(*key, args.steps, args.seed)
         controller_actions = controller(entries["proximity"]).argmax(axis=1)
         where = f"{env_id} {kwargs.get('camera_width', '')}x{kwargs.get('camera_height', '')}".rstrip(" x")
         where += " + wheel speeds" if kwargs.get("observe_wheel_speeds") else ""
+        where += "".join(f", {k} {v}" for k, v in args.env_kwargs)
         where += f", {stacked_frames(model)} frames stacked" if stacked_frames(model) > 1 else ""
         if key not in baselines_done:
             baselines_done.add(key)

@@ -1,7 +1,7 @@
 """The imitation ceiling: BDPI's camera actor trained by supervised learning to match the advisor.
 
 Usage: python benchmarks/imitation_ceiling.py --out imitation.zip [--steps 15000] [--epochs 10] [--seed 0]
-                                          [--random-share 0.1]
+                                          [--random-share 0.1] [--camera-fov 56]
 then:  python benchmarks/deployed_actions.py imitation.zip
 
 What transfer could give at best if the camera actor only copied its advisor: the frames an
@@ -39,15 +39,29 @@ POLICY_KWARGS = dict(net_arch=[100], features_extractor_class=RobotCameraCNN)
 FORWARD = ACTION_NAMES.index("accelerate both")
 
 
-def advised_frames(steps: int, seed: int, random_share: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def advised_frames(steps: int, seed: int, random_share: float = 0.0, **env_kwargs) -> tuple[np.ndarray, np.ndarray]:
     """Camera frames of controller-driven episodes and the controller's probabilities there."""
-    frames, proximity = controller_states("EpuckCamera-v0", steps, seed, random_share=random_share)
+    frames, proximity = controller_states("EpuckCamera-v0", steps, seed, random_share=random_share, **env_kwargs)
     return frames, epuck_gym.BraitenbergController()(proximity)
 
 
-def camera_actor(seed: int) -> BDPI:
+def camera_actor(seed: int, **env_kwargs) -> BDPI:
     """A BDPI camera model of the RL runs' shape, whose actor imitation trains."""
-    return BDPI("CnnPolicy", gym.make("EpuckCamera-v0"), policy_kwargs=POLICY_KWARGS, seed=seed, device="cpu")
+    env = gym.make("EpuckCamera-v0", **env_kwargs)
+    return BDPI("CnnPolicy", env, policy_kwargs=POLICY_KWARGS, seed=seed, device="cpu")
+
+
+def add_camera_fov_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--camera-fov",
+        type=float,
+        help="the camera's horizontal field of view in degrees (default: the env's, the real e-puck's 56); "
+        "deploy with deployed_actions.py --env-kwargs camera_fov:VALUE",
+    )
+
+
+def camera_kwargs(args: argparse.Namespace) -> dict:
+    return {} if args.camera_fov is None else {"camera_fov": args.camera_fov}
 
 
 def fit_to_advice(
@@ -95,11 +109,12 @@ def main() -> None:
         "--random-share", type=float, default=0.0, help="share of uniformly random actions while the controller drives"
     )
     parser.add_argument("--seed", type=int, default=0)
+    add_camera_fov_argument(parser)
     args = parser.parse_args()
     t0 = time.perf_counter()
-    frames, advice = advised_frames(args.steps, args.seed, args.random_share)
+    frames, advice = advised_frames(args.steps, args.seed, args.random_share, **camera_kwargs(args))
     print(f"{len(frames)} advised frames in {time.perf_counter() - t0:.0f} s", flush=True)
-    model = camera_actor(args.seed)
+    model = camera_actor(args.seed, **camera_kwargs(args))
     t0 = time.perf_counter()
     fit_to_advice(model, frames, advice, args.epochs, args.batch_size, args.learning_rate, args.seed)
     split = int(0.8 * len(frames))

@@ -81,6 +81,20 @@ def test_deployed_actions_names_what_it_expected(tmp_path):
     assert result.returncode != 0 and "no final models under" in result.stderr
 
 
+def test_deployed_actions_runs_models_on_the_env_arguments_they_were_trained_with(tmp_path):
+    wide = gym.make("EpuckCamera-v0", camera_width=16, camera_height=12, camera_fov=120)
+    BDPI("CnnPolicy", wide, n_critics=2, seed=0).save(tmp_path / "wide.zip")
+    out = tmp_path / "wide.csv"
+    args = ["--poses", "1", "--steps", "20", "--csv", str(out)]
+    run("deployed_actions.py", f"wide={tmp_path / 'wide.zip'}", *args, "--env-kwargs", "camera_fov:120")
+    rows = {row["model"]: row for row in csv.DictReader(out.open())}
+    assert rows["wide"]["env"] == rows["always accelerate both"]["env"] == "EpuckCamera-v0 16x12, camera_fov 120"
+    command = [sys.executable, str(BENCHMARKS / "deployed_actions.py"), str(tmp_path / "wide.zip"), "--env-kwargs"]
+    for entry, complaint in (("camera_fov=120", "KEY:VALUE"), ("camera_fov:wide", "not a Python literal")):
+        result = subprocess.run([*command, entry], capture_output=True, text=True, timeout=120)
+        assert result.returncode != 0 and complaint in result.stderr
+
+
 def test_imitation_ceiling_saves_a_deployable_bdpi(tmp_path):
     out = tmp_path / "imitation.zip"
     stdout = run("imitation_ceiling.py", "--out", str(out), "--steps", "200", "--epochs", "1")
@@ -92,7 +106,9 @@ def test_imitation_ceiling_saves_a_deployable_bdpi(tmp_path):
 
 def test_dagger_labels_the_students_own_frames_and_saves_a_deployable_bdpi(tmp_path):
     out = tmp_path / "dagger.zip"
-    stdout = run("dagger.py", "--out", str(out), "--steps", "200", "--rounds", "2", "--epochs", "1")
+    stdout = run(
+        "dagger.py", "--out", str(out), "--steps", "200", "--rounds", "2", "--epochs", "1", "--camera-fov", "120"
+    )
     assert "round 2/2: 200 labelled frames" in stdout and "DAgger: 200 env steps" in stdout
     model = BDPI.load(out)
     frame = gym.make("EpuckCamera-v0").reset(seed=0)[0]

@@ -33,8 +33,8 @@ EpuckCamera-v0:
   # Resolution: the env's default 64x48 RGB (no env_kwargs); 16x12 loses what a supervised probe
   # reads from 64x48 frames (69% against 77% of the controller's actions, docs/results.md).
   # The env's 56-degree camera (the real e-puck's): a 120-degree one (--env-kwargs camera_fov:120,
-  # a changed problem) lifts the imitations (DAgger 249.8, seeds 0-4) but not this profile (224.1
-  # against 262.6 on test seeds 2-6, fixed poses; docs/results.md, "A wider camera").
+  # a changed problem) lifts the imitations (DAgger 257.4 over 10 seeds) but not this profile
+  # (233.0 against 241.0 over its 10 test seeds, fixed poses; docs/results.md, "A wider camera").
   policy: 'CnnPolicy'
   # The paper's hidden layer of 100, and separate actor and critic encoders: one shared encoder
   # (share_features_extractor=True, 1.58x the speed over whole runs) deployed at 76.8 against

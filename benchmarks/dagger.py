@@ -2,6 +2,7 @@
 pick instead of BDPI with transfer.
 
 Usage: python benchmarks/dagger.py --out dagger.zip [--steps 15000] [--rounds 5] [--seed 0] [--camera-fov 56]
+                                  [--frame-stack 4]
 then:  python benchmarks/deployed_actions.py dagger.zip
 
 A short DAgger written for this benchmark (the ``imitation`` library pins stable-baselines3 2.2
@@ -14,7 +15,8 @@ actions, as the imitation ceiling's frames), each later one by the current stude
 (greedy, as deployed: its own mistakes, walls included). Every frame is labelled with the
 teacher's action probabilities; after each round the student is fitted by cross-entropy to all
 frames so far (the aggregate dataset), ``--epochs`` epochs per round, continuing from the
-previous round's weights.
+previous round's weights. ``--frame-stack N``: the student sees its last N frames, as the
+deployment profile's does (its 4).
 """
 
 from __future__ import annotations
@@ -27,16 +29,23 @@ import argparse
 import time
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
-from imitation_ceiling import add_camera_fov_argument, advised_frames, camera_actor, camera_kwargs, fit_to_advice
+from imitation_ceiling import (
+    add_camera_fov_argument,
+    add_frame_stack_argument,
+    advised_frames,
+    camera_actor,
+    camera_env,
+    camera_kwargs,
+    fit_to_advice,
+)
 
 import epuck_gym
 
 
-def student_frames(model, steps: int, seed: int, **env_kwargs) -> tuple[np.ndarray, np.ndarray]:
+def student_frames(model, steps: int, seed: int, frame_stack: int = 1, **env_kwargs) -> tuple[np.ndarray, np.ndarray]:
     """Frames of episodes the student drives alone (greedy), with the teacher's probabilities there."""
-    env = gym.make("EpuckCamera-v0", **env_kwargs)
+    env = camera_env(frame_stack, **env_kwargs)
     frames, proximity = [], []
     obs, info = env.reset(seed=seed)
     for _ in range(steps):
@@ -59,18 +68,21 @@ def main() -> None:
     parser.add_argument("--random-share", type=float, default=0.1, help="random actions in the teacher's round")
     parser.add_argument("--seed", type=int, default=0)
     add_camera_fov_argument(parser)
+    add_frame_stack_argument(parser)
     args = parser.parse_args()
     if args.rounds < 1 or args.steps < args.rounds:
         parser.error("need --rounds >= 1 and --steps >= --rounds")
     per_round = args.steps // args.rounds
     camera = camera_kwargs(args)
-    model = camera_actor(args.seed, **camera)
+    model = camera_actor(args.seed, args.frame_stack, **camera)
     start = time.perf_counter()
-    frames, advice = advised_frames(per_round, args.seed, args.random_share, **camera)
+    frames, advice = advised_frames(per_round, args.seed, args.random_share, args.frame_stack, **camera)
     optimizer = None
     for round_ in range(args.rounds):
         if round_ > 0:  # the student drives: frames of its own states, labelled by the teacher
-            new_frames, new_advice = student_frames(model, per_round, seed=args.seed + 100 * round_, **camera)
+            new_frames, new_advice = student_frames(
+                model, per_round, args.seed + 100 * round_, args.frame_stack, **camera
+            )
             frames, advice = np.concatenate([frames, new_frames]), np.concatenate([advice, new_advice])
         print(f"round {round_ + 1}/{args.rounds}: {len(frames)} labelled frames", flush=True)
         optimizer = fit_to_advice(

@@ -1,7 +1,7 @@
 """The imitation ceiling: BDPI's camera actor trained by supervised learning to match the advisor.
 
 Usage: python benchmarks/imitation_ceiling.py --out imitation.zip [--steps 15000] [--epochs 10] [--seed 0]
-                                          [--random-share 0.1] [--camera-fov 56]
+                                          [--random-share 0.1] [--camera-fov 56] [--frame-stack 4]
 then:  python benchmarks/deployed_actions.py imitation.zip
 
 What transfer could give at best if the camera actor only copied its advisor: the frames an
@@ -11,7 +11,9 @@ controller's action probabilities computed from ``info["proximity"]``. The netwo
 of ``BDPI("CnnPolicy", ..., policy_kwargs=POLICY_KWARGS)``, the shape the camera runs train,
 fitted by cross-entropy to those probabilities with Adam. The result is saved as an ordinary
 BDPI zip (critics untrained: ``predict`` only uses the actor), so ``deployed_actions.py``
-evaluates it exactly as it evaluates the RL runs. Prints held-out accuracy (the controller's
+evaluates it exactly as it evaluates the RL runs. ``--frame-stack N`` gives the actor the last N
+frames, as the zoo's ``frame_stack`` gives them to the deployment profile's (its 4), so that the
+imitation sees what the RL student sees. Prints held-out accuracy (the controller's
 most likely action, on the last 20% of the frames, which come from later episodes) against
 "always accelerate both".
 """
@@ -22,6 +24,7 @@ from __future__ import annotations
 import sb3_bdpi  # noqa: F401  (before torch: sets OMP_WAIT_POLICY=PASSIVE for runs that share the cores)
 from sb3_bdpi import BDPI
 from sb3_bdpi.common.torch_layers import RobotCameraCNN
+from sb3_bdpi.common.wrappers import StackedFrames
 
 # isort: on
 import argparse
@@ -39,16 +42,28 @@ POLICY_KWARGS = dict(net_arch=[100], features_extractor_class=RobotCameraCNN)
 FORWARD = ACTION_NAMES.index("accelerate both")
 
 
-def advised_frames(steps: int, seed: int, random_share: float = 0.0, **env_kwargs) -> tuple[np.ndarray, np.ndarray]:
+def camera_env(frame_stack: int = 1, **env_kwargs) -> gym.Env:
+    """The camera room as the student observes it: its last ``frame_stack`` frames (as the zoo's
+    ``frame_stack`` stacks them; ``StackedFrames`` deploys them the same way)."""
+    env = gym.make("EpuckCamera-v0", **env_kwargs)
+    return StackedFrames(env, frame_stack) if frame_stack > 1 else env
+
+
+def advised_frames(
+    steps: int, seed: int, random_share: float = 0.0, frame_stack: int = 1, **env_kwargs
+) -> tuple[np.ndarray, np.ndarray]:
     """Camera frames of controller-driven episodes and the controller's probabilities there."""
-    frames, proximity = controller_states("EpuckCamera-v0", steps, seed, random_share=random_share, **env_kwargs)
+    env = camera_env(frame_stack, **env_kwargs)
+    frames, proximity = controller_states(env, steps, seed, random_share=random_share)
+    env.close()
     return frames, epuck_gym.BraitenbergController()(proximity)
 
 
-def camera_actor(seed: int, **env_kwargs) -> BDPI:
+def camera_actor(seed: int, frame_stack: int = 1, **env_kwargs) -> BDPI:
     """A BDPI camera model of the RL runs' shape, whose actor imitation trains."""
-    env = gym.make("EpuckCamera-v0", **env_kwargs)
-    return BDPI("CnnPolicy", env, policy_kwargs=POLICY_KWARGS, seed=seed, device="cpu")
+    return BDPI(
+        "CnnPolicy", camera_env(frame_stack, **env_kwargs), policy_kwargs=POLICY_KWARGS, seed=seed, device="cpu"
+    )
 
 
 def add_camera_fov_argument(parser: argparse.ArgumentParser) -> None:
@@ -58,6 +73,25 @@ def add_camera_fov_argument(parser: argparse.ArgumentParser) -> None:
         help="the camera's horizontal field of view in degrees (default: the env's, the real e-puck's 56); "
         "deploy with deployed_actions.py --env-kwargs camera_fov:VALUE",
     )
+
+
+def add_frame_stack_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--frame-stack",
+        type=_positive_int,
+        default=1,
+        help="how many of the last frames the student sees (default 1; the deployment profile's: 4)",
+    )
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
+    return value
 
 
 def camera_kwargs(args: argparse.Namespace) -> dict:
@@ -110,11 +144,12 @@ def main() -> None:
     )
     parser.add_argument("--seed", type=int, default=0)
     add_camera_fov_argument(parser)
+    add_frame_stack_argument(parser)
     args = parser.parse_args()
     t0 = time.perf_counter()
-    frames, advice = advised_frames(args.steps, args.seed, args.random_share, **camera_kwargs(args))
+    frames, advice = advised_frames(args.steps, args.seed, args.random_share, args.frame_stack, **camera_kwargs(args))
     print(f"{len(frames)} advised frames in {time.perf_counter() - t0:.0f} s", flush=True)
-    model = camera_actor(args.seed, **camera_kwargs(args))
+    model = camera_actor(args.seed, args.frame_stack, **camera_kwargs(args))
     t0 = time.perf_counter()
     fit_to_advice(model, frames, advice, args.epochs, args.batch_size, args.learning_rate, args.seed)
     split = int(0.8 * len(frames))

@@ -115,6 +115,37 @@ def test_dagger_labels_the_students_own_frames_and_saves_a_deployable_bdpi(tmp_p
     assert model.action_space.contains(int(model.predict(frame, deterministic=True)[0]))
 
 
+def test_imitations_see_the_frames_the_deployment_profile_stacks(tmp_path):
+    """--frame-stack N: the student observes its last N frames (the zoo's frame_stack), while the
+    teacher and, in DAgger's later rounds, the student itself drive; deployed_actions.py deploys it
+    on the same stack."""
+    out = tmp_path / "dagger2.zip"
+    stdout = run(
+        "dagger.py", "--out", str(out), "--steps", "200", "--rounds", "2", "--epochs", "1", "--frame-stack", "2"
+    )
+    assert "round 2/2: 200 labelled frames" in stdout
+    model = BDPI.load(out)
+    assert model.observation_space.shape == (6, 48, 64)  # 2 RGB frames, channel-first as SB3 saves them
+    csv_path = tmp_path / "deployed.csv"
+    run("deployed_actions.py", f"dagger2={out}", "--poses", "1", "--steps", "50", "--csv", str(csv_path))
+    with open(csv_path) as f:
+        rows = {row["model"]: row for row in csv.DictReader(f)}
+    assert rows["dagger2"]["env"] == "EpuckCamera-v0 64x48, 2 frames stacked"
+    result = subprocess.run(
+        [
+            sys.executable,
+            str(BENCHMARKS / "imitation_ceiling.py"),
+            "--out",
+            str(tmp_path / "x.zip"),
+            "--frame-stack",
+            "0",
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode != 0 and "--frame-stack: must be an integer >= 1, got '0'" in result.stderr
+
+
 def benchmark_module(name: str):
     import importlib.util
 

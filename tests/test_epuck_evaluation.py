@@ -48,3 +48,21 @@ def test_controller_states_follow_the_controller_or_random_actions():
     assert np.abs(joined[:, 8:]).max() > 0  # the wheels turn
     with pytest.raises(KeyError, match=r"info_key='wheels'.*'proximity_and_wheels'"):
         controller_states("EpuckProximity-v0", 5, info_key="wheels")
+
+
+def test_controller_states_drive_a_given_env_and_leave_it_open():
+    """A wrapped env (here one that observes its last two readings) is driven as given, and stays
+    usable; env arguments for it are refused rather than ignored."""
+    by_id, proximity = controller_states("EpuckProximity-v0", 30, seed=2)
+    env = gym.wrappers.TransformObservation(
+        gym.make("EpuckProximity-v0"), lambda obs: np.concatenate([obs, obs]), gym.spaces.Box(0, 1, (16,))
+    )
+    doubled, same_proximity = controller_states(env, 30, seed=2)
+    np.testing.assert_array_equal(doubled, np.concatenate([by_id, by_id], axis=1))
+    np.testing.assert_array_equal(same_proximity, proximity)
+    env.reset(seed=0)  # not closed by controller_states
+    with pytest.raises(TypeError, match=r"env arguments \['camera_fov'\] apply to an env id only"):
+        controller_states(env, 5, camera_fov=120)
+    with pytest.raises(TypeError, match="apply to an env id only"):
+        evaluate_fixed_poses(env, lambda obs, info: FORWARD, poses=1, camera_fov=120)
+    env.close()

@@ -42,7 +42,7 @@ def evaluate_fixed_poses(
     """
     if poses < 1:
         raise ValueError(f"poses must be >= 1, got {poses}")
-    owned = isinstance(env, str)
+    owned = _check_env_kwargs(env, env_kwargs)
     env = gym.make(env, **env_kwargs) if owned else env
     returns, actions = [], []
     try:
@@ -63,7 +63,12 @@ def evaluate_fixed_poses(
 
 
 def controller_states(
-    env: str, steps: int, seed: int = 0, random_share: float = 0.0, info_key: str = "proximity", **env_kwargs: Any
+    env: gym.Env | str,
+    steps: int,
+    seed: int = 0,
+    random_share: float = 0.0,
+    info_key: str = "proximity",
+    **env_kwargs: Any,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Observations and ``info[info_key]`` along episodes driven by the BraitenbergController.
 
@@ -71,17 +76,22 @@ def controller_states(
     ``random_share`` (so that the robot also meets walls head-on). Used for probe states and
     imitation datasets: whatever observes the room, the controller's labels come from proximity.
     ``info_key="proximity_and_wheels"`` also records the wheel speeds (the same states).
+
+    :param env: an env id (made with ``env_kwargs``, closed afterwards) or an env, e.g. one
+        wrapped to observe what a learner observes (its last frames)
     """
     from epuck_gym.controller import BraitenbergController
 
-    environment = gym.make(env, **env_kwargs)
+    owned = _check_env_kwargs(env, env_kwargs)
+    environment = gym.make(env, **env_kwargs) if owned else env
     controller = BraitenbergController()
     rng = np.random.default_rng(seed)
     n_actions = int(environment.action_space.n)
     observations, entries = [], []
     obs, info = environment.reset(seed=seed)
     if info_key not in info:
-        environment.close()
+        if owned:
+            environment.close()
         raise KeyError(f"info_key={info_key!r} is not an info entry of {env}: it has {sorted(info)}")
     for _ in range(steps):
         observations.append(obs)
@@ -91,5 +101,13 @@ def controller_states(
         obs, _, terminated, truncated, info = environment.step(action)
         if terminated or truncated:
             obs, info = environment.reset()
-    environment.close()
+    if owned:
+        environment.close()
     return np.asarray(observations), np.asarray(entries, dtype=np.float32)
+
+
+def _check_env_kwargs(env: gym.Env | str, env_kwargs: dict[str, Any]) -> bool:
+    """Whether ``env`` is an id to make (and close); env arguments for an env already made are refused."""
+    if not isinstance(env, str) and env_kwargs:
+        raise TypeError(f"env arguments {sorted(env_kwargs)} apply to an env id only, not to the env {env} given")
+    return isinstance(env, str)

@@ -5,7 +5,8 @@
 # student outgrow its teacher?": over 10 test seeds (2-6, 13-17), deployed alone (greedy, no
 # advisor) on the 10 fixed start poses it scores 241.0 +- 24.1 (3 poses of 100 below 0; seeds 2-6
 # alone 262.6, 13-17 alone 219.4), above behaviour cloning (213.2 +- 24.8, 5 of 100) and DAgger
-# (205.6 +- 32.4, 5 of 100) of the same teacher, 13% below the teacher itself (the controller:
+# (205.6 +- 32.4, 5 of 100) of the same teacher on one frame, within the noise of them on the
+# same 4 frames (227.3 +- 22.5 and 221.9 +- 19.6), 13% below the teacher itself (the controller:
 # 276.4 greedy, 264.9 sampled); on 20 unseen poses (env seeds 3000-3019) 206.2 +- 28.5, 15 of 200
 # below 0, level with behaviour cloning (203.5). With critics on the frames (the previous
 # profile) it scored 227.4 +- 47.0 over 5 seeds (1 of 50 below 0).

@@ -54,8 +54,10 @@ def advised_frames(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Camera frames of controller-driven episodes and the controller's probabilities there."""
     env = camera_env(frame_stack, **env_kwargs)
-    frames, proximity = controller_states(env, steps, seed, random_share=random_share)
-    env.close()
+    try:
+        frames, proximity = controller_states(env, steps, seed, random_share=random_share)
+    finally:
+        env.close()
     return frames, epuck_gym.BraitenbergController()(proximity)
 
 

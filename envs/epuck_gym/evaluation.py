@@ -88,21 +88,21 @@ def controller_states(
     rng = np.random.default_rng(seed)
     n_actions = int(environment.action_space.n)
     observations, entries = [], []
-    obs, info = environment.reset(seed=seed)
-    if info_key not in info:
+    try:
+        obs, info = environment.reset(seed=seed)
+        if info_key not in info:
+            raise KeyError(f"info_key={info_key!r} is not an info entry of {env}: it has {sorted(info)}")
+        for _ in range(steps):
+            observations.append(obs)
+            entries.append(info[info_key])
+            random_action = rng.random() < random_share
+            action = int(rng.integers(n_actions)) if random_action else controller.predict(info["proximity"], rng)
+            obs, _, terminated, truncated, info = environment.step(action)
+            if terminated or truncated:
+                obs, info = environment.reset()
+    finally:
         if owned:
             environment.close()
-        raise KeyError(f"info_key={info_key!r} is not an info entry of {env}: it has {sorted(info)}")
-    for _ in range(steps):
-        observations.append(obs)
-        entries.append(info[info_key])
-        random_action = rng.random() < random_share
-        action = int(rng.integers(n_actions)) if random_action else controller.predict(info["proximity"], rng)
-        obs, _, terminated, truncated, info = environment.step(action)
-        if terminated or truncated:
-            obs, info = environment.reset()
-    if owned:
-        environment.close()
     return np.asarray(observations), np.asarray(entries, dtype=np.float32)
 
 

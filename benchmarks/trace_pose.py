@@ -88,9 +88,10 @@ def trace_pose(model: BDPI, pose_seed: int, **kwargs) -> Trace:
     obs, info = env.reset(seed=pose_seed)
     done = False
     while not done:
+        seen = model.policy.obs_to_tensor(obs)[0]
         with th.no_grad():
-            pi = model.policy.action_probabilities(model.policy.obs_to_tensor(obs)[0])[0].numpy()
-        read = model.policy.obs_to_tensor(obs)[0] if key is None else th.as_tensor(info[key][None])
+            pi = model.policy.action_probabilities(seen)[0].numpy()
+        read = seen if key is None else th.as_tensor(info[key][None])  # what the critics read
         votes, _ = critics_plurality(model, read)
         action = int(pi.argmax())  # predict(deterministic=True)
         columns["pi"].append(pi)

@@ -1,9 +1,10 @@
-"""Mean return of the scripted BraitenbergController and of a uniformly random policy.
+"""Mean return of the scripted controllers and of a uniformly random policy.
 
 Usage: python benchmarks/controller_return.py [--episodes 20] [--seed 0]
 
-Both run on EpuckProximity-v0 (500-step episodes) from the same start poses (env seeds
-seed, seed+1, ...); the controller's actions are sampled from its probabilities.
+All run on EpuckProximity-v0 (500-step episodes) from the same start poses (env seeds
+seed, seed+1, ...); the BraitenbergController's actions are sampled from its probabilities, the
+WheelAwareController's are its one-hot choice (it reads info["proximity_and_wheels"]).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ def run(policy: str, episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray, 
     """Returns, steps within 10 cm and "accelerate both" steps, one per episode."""
     env = gym.make("EpuckProximity-v0")
     controller = epuck_gym.BraitenbergController()
+    wheel_aware = epuck_gym.WheelAwareController()
     rng = np.random.default_rng(seed)
     returns, close, forward = [], [], []
     for ep in range(episodes):
@@ -29,6 +31,8 @@ def run(policy: str, episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray, 
         while not done:
             if policy == "random":
                 action = int(rng.integers(env.action_space.n))
+            elif policy == "WheelAwareController":
+                action = int(wheel_aware(info["proximity_and_wheels"]).argmax())
             else:
                 action = controller.predict(info["proximity"], rng)
             obs, reward, terminated, truncated, info = env.step(action)
@@ -50,7 +54,7 @@ def main() -> None:
     args = parser.parse_args()
     print(f"EpuckProximity-v0, {args.episodes} episodes of 500 steps, env seeds {args.seed}..")
     print(f"{'policy':<22}{'mean return':>12}{'std':>8}{'min':>8}{'max':>8}{'steps <10cm':>13}{'forward':>9}")
-    for policy in ("BraitenbergController", "random"):
+    for policy in ("BraitenbergController", "WheelAwareController", "random"):
         t0 = time.perf_counter()
         ret, close, fwd = run(policy, args.episodes, args.seed)
         print(

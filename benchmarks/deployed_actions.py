@@ -34,7 +34,8 @@ on the frame size it was trained on:
   "accelerate both" (+1 now, the wall later) would drive an actor they take over into walls.
 
 Baselines on the same poses, in the same run: the controller itself (sampled, and greedy: its
-most likely action) and "always accelerate both". A model trained with the zoo's ``frame_stack``
+most likely action), the WheelAwareController (deterministic; it also reads the wheel speeds) and
+"always accelerate both". A model trained with the zoo's ``frame_stack``
 is deployed on the same stacked frames (``sb3_bdpi.common.wrappers.StackedFrames``). A trained proximity model is
 run on EpuckProximity-v0 from the same poses.
 """
@@ -180,11 +181,13 @@ def critics_columns(
 
 
 def baselines(controller: epuck_gym.BraitenbergController, seed: int) -> list[tuple[str, Callable]]:
-    """The policies every model is compared with: the advisor itself, and driving forward."""
+    """The policies every model is compared with: the advisors themselves, and driving forward."""
     rng = np.random.default_rng(seed)
+    wheel_aware = epuck_gym.WheelAwareController()
     return [
         ("BraitenbergController (sampled)", lambda o, i: controller.predict(i["proximity"], rng)),
         ("BraitenbergController (greedy)", lambda o, i: controller.predict(i["proximity"])),
+        ("WheelAwareController", lambda o, i: int(wheel_aware(i["proximity_and_wheels"]).argmax())),
         ("always accelerate both", lambda o, i: FORWARD),
     ]
 

@@ -49,7 +49,7 @@ def test_deployed_actions_measures_a_model_beside_its_baselines(tmp_path):
         str(out),
     )
     rows = {row["model"]: row for row in csv.DictReader(out.open())}
-    controller = {"BraitenbergController (sampled)", "BraitenbergController (greedy)"}
+    controller = {"BraitenbergController (sampled)", "BraitenbergController (greedy)", "WheelAwareController"}
     models = {"untrained", "wheels", "stacked", "stacked proximity", "stacked wheels"}
     assert set(rows) == {*controller, "always accelerate both", *models}
     assert rows["stacked"]["env"] == "EpuckCamera-v0 16x12, 4 frames stacked"

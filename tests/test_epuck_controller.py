@@ -1,4 +1,4 @@
-"""The scripted BraitenbergController: the advisor contract and that it drives well."""
+"""The scripted controllers (Braitenberg, wheel-aware): the advisor contract and that they drive well."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from epuck_gym import BraitenbergController
+from epuck_gym import BraitenbergController, WheelAwareController, evaluate_fixed_poses
 
 
 def test_batch_contract():
@@ -61,3 +61,42 @@ def test_drives_well():
     env.close()
     assert np.mean(returns) > 200  # random actions score about -260
     assert np.mean(close) < 40  # of 500 steps
+
+
+def wall_ahead_at(left_wheel: float, right_wheel: float) -> np.ndarray:
+    """A wall near the front, nearer on the right, and the robot's wheel speeds (/ top speed)."""
+    return np.array([0.5, 0, 0, 0, 0, 0, 0, 0.45, left_wheel, right_wheel])
+
+
+def test_wheel_aware_contract():
+    ctrl = WheelAwareController()
+    obs = np.random.default_rng(0).uniform(-1, 1, (32, 10))
+    obs[:, :8] = np.abs(obs[:, :8])
+    probs = ctrl(obs)
+    assert probs.shape == (32, 5) and probs.dtype == np.float32
+    assert np.array_equal(probs.max(axis=1), np.ones(32)) and np.allclose(probs.sum(axis=1), 1.0)  # one-hot
+    assert np.array_equal(ctrl(obs[3]), probs[3])
+    with pytest.raises(ValueError, match=r"\(10,\) or \(n, 10\)"):
+        ctrl(np.zeros((4, 8)))  # the proximity readings alone: it needs the wheel speeds too
+    with pytest.raises(ValueError, match="margin"):
+        WheelAwareController(margin=0.0)
+
+
+def test_wheel_aware_brakes_then_turns_away():
+    ctrl = WheelAwareController(margin=0.25)
+    assert ctrl(wall_ahead_at(1.0, 1.0)).argmax() == 4  # straight at the wall: decelerate both
+    assert ctrl(wall_ahead_at(0.0, 0.25)).argmax() == 2  # already turning left (away): keep turning
+    assert ctrl(wall_ahead_at(0.25, 0.0)).argmax() == 4  # turning towards the nearer side: brake
+    assert ctrl(wall_ahead_at(0.5, 1.0)).argmax() == 4  # outer wheel at top speed (a corner): brake
+    # Away from walls it is the Braitenberg rule, whatever the wheels do.
+    for reading in (np.zeros(8), np.eye(8)[6] * 0.2, np.eye(8)[1] * 0.2):
+        expected = BraitenbergController()(reading).argmax()
+        assert ctrl(np.concatenate([reading, [0.5, -0.25]])).argmax() == expected
+
+
+def test_wheel_aware_drives_well_greedy():
+    ctrl = WheelAwareController()
+    evaluation = evaluate_fixed_poses(
+        "EpuckProximity-v0", lambda obs, info: int(ctrl(info["proximity_and_wheels"]).argmax()), poses=3
+    )
+    assert evaluation.returns.mean() > 200 and evaluation.returns.min() > 0  # deterministic, no sampling

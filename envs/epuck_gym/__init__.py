@@ -6,7 +6,7 @@ happens at import (no PyBullet client is started until an environment is made).
 
 from gymnasium.envs.registration import register
 
-from epuck_gym.controller import BraitenbergController
+from epuck_gym.controller import BraitenbergController, WheelAwareController
 from epuck_gym.envs.core import BaseRobot, BaseRoom, BaseTask, EpuckEnv
 from epuck_gym.envs.robot import Epuck
 from epuck_gym.envs.room import Room
@@ -25,6 +25,7 @@ __all__ = [
     "NavigationTask",
     "POSE_SEED",
     "Room",
+    "WheelAwareController",
     "controller_states",
     "evaluate_fixed_poses",
 ]

@@ -97,3 +97,49 @@ class BraitenbergController:
             u = rng.random((probs.shape[0], 1))
             actions = (probs.cumsum(axis=1) <= u).sum(axis=1).clip(0, N_ACTIONS - 1)
         return int(actions[0]) if np.ndim(proximity) == 1 else actions
+
+
+class WheelAwareController(BraitenbergController):
+    """The Braitenberg rule made deterministic near walls by also reading the wheel speeds.
+
+    Calling it maps ``info["proximity_and_wheels"]`` (8 proximity activations, then the left and
+    right wheel speeds / top speed, in [−1, 1]) to one-hot action probabilities:
+    ``(n, 10) -> (n, 5)`` or ``(10,) -> (5,)``. Give it to BDPI with
+    ``advisor_obs_key="proximity_and_wheels"``.
+
+    Where :class:`BraitenbergController` samples "turn away" or "decelerate both" (``near >
+    full``), this rule looks at how the robot moves: it turns away (accelerates the outer wheel)
+    once the outer wheel runs at least ``margin`` (of top speed) faster than the inner one and
+    below top speed, and decelerates both otherwise. A greedy policy thus backs off and turns instead of cycling
+    forward/brake against a wall, which the memoryless rule can only avoid by sampling.
+    Elsewhere it is the Braitenberg rule (its ``start``, ``full``, ``rear_limit`` and ``weights``).
+
+    :param margin: outer-minus-inner wheel speed (fraction of top speed) from which it turns.
+    """
+
+    def __init__(self, margin: float = 0.25, **braitenberg_kwargs: float) -> None:
+        super().__init__(**braitenberg_kwargs)
+        if not 0.0 < margin <= 2.0:
+            raise ValueError(f"margin must be in (0, 2] (a wheel speed difference / top speed), got {margin!r}")
+        self.margin = float(margin)
+
+    def __call__(self, proximity_and_wheels: np.ndarray) -> np.ndarray:
+        """One-hot action probabilities for observations of shape (10,) or (n, 10)."""
+        obs = np.asarray(proximity_and_wheels, dtype=np.float64)
+        if obs.shape[-1:] != (10,) or obs.ndim not in (1, 2):
+            raise ValueError(
+                f"proximity_and_wheels must have shape (10,) or (n, 10) (8 proximity readings, then "
+                f"the two wheel speeds), got {obs.shape}"
+            )
+        batch = obs.reshape(-1, 10)
+        probs = super().__call__(batch[:, :8])
+        rows = np.flatnonzero(probs[:, DECELERATE_BOTH] > 0)  # where the memoryless rule samples
+        turn = probs[rows, ACCELERATE_LEFT] > 0  # which wheel is the outer one
+        outer = np.where(turn, batch[rows, 8], batch[rows, 9])
+        inner = np.where(turn, batch[rows, 9], batch[rows, 8])
+        # At top speed "accelerate outer" changes nothing: pressed into a corner it would keep
+        # pushing. Braking there slows the inner wheel too, and the next step turns again.
+        turning = (outer - inner >= self.margin) & (outer < 1.0)
+        probs[rows] = 0.0
+        probs[rows, np.where(turning, np.where(turn, ACCELERATE_LEFT, ACCELERATE_RIGHT), DECELERATE_BOTH)] = 1.0
+        return probs[0] if obs.ndim == 1 else probs

@@ -64,7 +64,7 @@ def test_drives_well():
 
 
 def wall_ahead_at(left_wheel: float, right_wheel: float) -> np.ndarray:
-    """A wall near the front, nearer on the right, and the robot's wheel speeds (/ top speed)."""
+    """A wall near the front, nearer on the right, and the wheel speeds (left, right; / top speed)."""
     return np.array([0.5, 0, 0, 0, 0, 0, 0, 0.45, left_wheel, right_wheel])
 
 
@@ -78,16 +78,17 @@ def test_wheel_aware_contract():
     assert np.array_equal(ctrl(obs[3]), probs[3])
     with pytest.raises(ValueError, match=r"\(10,\) or \(n, 10\)"):
         ctrl(np.zeros((4, 8)))  # the proximity readings alone: it needs the wheel speeds too
-    with pytest.raises(ValueError, match="margin"):
-        WheelAwareController(margin=0.0)
+    with pytest.raises(ValueError, match="inner_limit"):
+        WheelAwareController(inner_limit=1.0)
 
 
 def test_wheel_aware_brakes_then_turns_away():
-    ctrl = WheelAwareController(margin=0.25)
+    ctrl = WheelAwareController()
     assert ctrl(wall_ahead_at(1.0, 1.0)).argmax() == 4  # straight at the wall: decelerate both
-    assert ctrl(wall_ahead_at(0.0, 0.25)).argmax() == 2  # already turning left (away): keep turning
-    assert ctrl(wall_ahead_at(0.25, 0.0)).argmax() == 4  # turning towards the nearer side: brake
-    assert ctrl(wall_ahead_at(0.5, 1.0)).argmax() == 4  # outer wheel at top speed (a corner): brake
+    assert ctrl(wall_ahead_at(0.25, 0.5)).argmax() == 4  # the inner (left) wheel still drives forward: brake
+    assert ctrl(wall_ahead_at(0.0, 0.25)).argmax() == 2  # stopped on the inner side: speed up the outer one
+    assert ctrl(wall_ahead_at(-0.5, 0.75)).argmax() == 2  # pivoting away: keep turning
+    assert ctrl(wall_ahead_at(-0.5, 1.0)).argmax() == 4  # outer wheel at top speed: brake, then turn again
     # Away from walls it is the Braitenberg rule, whatever the wheels do.
     for reading in (np.zeros(8), np.eye(8)[6] * 0.2, np.eye(8)[1] * 0.2):
         expected = BraitenbergController()(reading).argmax()

@@ -108,20 +108,20 @@ class WheelAwareController(BraitenbergController):
     ``advisor_obs_key="proximity_and_wheels"``.
 
     Where :class:`BraitenbergController` samples "turn away" or "decelerate both" (``near >
-    full``), this rule looks at how the robot moves: it turns away (accelerates the outer wheel)
-    once the outer wheel runs at least ``margin`` (of top speed) faster than the inner one and
-    below top speed, and decelerates both otherwise. A greedy policy thus backs off and turns instead of cycling
-    forward/brake against a wall, which the memoryless rule can only avoid by sampling.
-    Elsewhere it is the Braitenberg rule (its ``start``, ``full``, ``rear_limit`` and ``weights``).
+    full``), this rule looks at how the robot moves: it decelerates both while the inner wheel
+    (on the side it turns towards, away from the wall) still drives forward, then accelerates the
+    outer wheel, so the robot stops and pivots away. A greedy policy thus turns instead of cycling forward/brake
+    against a wall, which the memoryless rule can only avoid by sampling. Elsewhere it is the
+    Braitenberg rule (its ``start``, ``full``, ``rear_limit`` and ``weights``).
 
-    :param margin: outer-minus-inner wheel speed (fraction of top speed) from which it turns.
+    :param inner_limit: inner wheel speed (fraction of top speed) at or below which it turns.
     """
 
-    def __init__(self, margin: float = 0.25, **braitenberg_kwargs: float) -> None:
+    def __init__(self, inner_limit: float = 0.0, **braitenberg_kwargs: float) -> None:
         super().__init__(**braitenberg_kwargs)
-        if not 0.0 < margin <= 2.0:
-            raise ValueError(f"margin must be in (0, 2] (a wheel speed difference / top speed), got {margin!r}")
-        self.margin = float(margin)
+        if not -1.0 <= inner_limit < 1.0:
+            raise ValueError(f"inner_limit must be in [-1, 1) (a wheel speed / top speed), got {inner_limit!r}")
+        self.inner_limit = float(inner_limit)
 
     def __call__(self, proximity_and_wheels: np.ndarray) -> np.ndarray:
         """One-hot action probabilities for observations of shape (10,) or (n, 10)."""
@@ -134,12 +134,12 @@ class WheelAwareController(BraitenbergController):
         batch = obs.reshape(-1, 10)
         probs = super().__call__(batch[:, :8])
         rows = np.flatnonzero(probs[:, DECELERATE_BOTH] > 0)  # where the memoryless rule samples
-        turn = probs[rows, ACCELERATE_LEFT] > 0  # which wheel is the outer one
-        outer = np.where(turn, batch[rows, 8], batch[rows, 9])
-        inner = np.where(turn, batch[rows, 9], batch[rows, 8])
-        # At top speed "accelerate outer" changes nothing: pressed into a corner it would keep
-        # pushing. Braking there slows the inner wheel too, and the next step turns again.
-        turning = (outer - inner >= self.margin) & (outer < 1.0)
+        turn = np.where(probs[rows, ACCELERATE_LEFT] > 0, ACCELERATE_LEFT, ACCELERATE_RIGHT)
+        outer = np.where(turn == ACCELERATE_LEFT, batch[rows, 8], batch[rows, 9])
+        inner = np.where(turn == ACCELERATE_LEFT, batch[rows, 9], batch[rows, 8])
+        # At top speed "accelerate outer" changes nothing; braking then also slows the inner
+        # wheel further back, and the next step accelerates the outer one again.
+        turning = (inner <= self.inner_limit) & (outer < 1.0)
         probs[rows] = 0.0
-        probs[rows, np.where(turning, np.where(turn, ACCELERATE_LEFT, ACCELERATE_RIGHT), DECELERATE_BOTH)] = 1.0
+        probs[rows, np.where(turning, turn, DECELERATE_BOTH)] = 1.0
         return probs[0] if obs.ndim == 1 else probs

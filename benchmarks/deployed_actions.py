@@ -5,6 +5,7 @@ Usage:
     python benchmarks/deployed_actions.py run1/best_model.zip ...  # any BDPI zips, or LABEL=ZIP
     [--poses 10] [--steps 2000] [--seed 0] [--csv out.csv] [--stochastic]
     [--env-kwargs camera_fov:120]                                 # a problem the models were trained on
+    [--no-baselines]                                              # the models alone
 
 A policy is "deployed" when it acts alone: ``predict(deterministic=True)``, no advisor, as the
 zoo's evaluation does (``--stochastic``: sampling from its actor, still alone). Each model gets,
@@ -231,6 +232,9 @@ def main() -> None:
         help="env arguments the models were trained with that their observation space does not show "
         "(KEY:VALUE, as the zoo's --env-kwargs; e.g. camera_fov:120); they apply to the baselines too",
     )
+    parser.add_argument(
+        "--no-baselines", action="store_true", help="skip the baselines (measured once per pose set is enough)"
+    )
     args = parser.parse_args()
     models = find_models(args.paths)
     th.set_num_threads(1)
@@ -248,7 +252,7 @@ def main() -> None:
         where += " + wheel speeds" if kwargs.get("observe_wheel_speeds") else ""
         where += "".join(f", {k} {v}" for k, v in args.env_kwargs)
         where += f", {stacked_frames(model)} frames stacked" if stacked_frames(model) > 1 else ""
-        if key not in baselines_done:
+        if not args.no_baselines and key not in baselines_done:
             baselines_done.add(key)
             for name, policy in baselines(controller, args.seed):
                 evaluation = evaluate_fixed_poses(env_id, policy, args.poses, args.pose_seed, **kwargs)

@@ -127,9 +127,11 @@ def test_imitations_see_the_frames_the_deployment_profile_stacks(tmp_path):
     model = BDPI.load(out)
     assert model.observation_space.shape == (6, 48, 64)  # 2 RGB frames, channel-first as SB3 saves them
     csv_path = tmp_path / "deployed.csv"
-    run("deployed_actions.py", f"dagger2={out}", "--poses", "1", "--steps", "50", "--csv", str(csv_path))
+    deploy = ("deployed_actions.py", f"dagger2={out}", "--poses", "1", "--steps", "50", "--no-baselines")
+    run(*deploy, "--csv", str(csv_path))
     with open(csv_path) as f:
         rows = {row["model"]: row for row in csv.DictReader(f)}
+    assert set(rows) == {"dagger2"}  # --no-baselines: the model alone
     assert rows["dagger2"]["env"] == "EpuckCamera-v0 64x48, 2 frames stacked"
     result = subprocess.run(
         [

@@ -27,6 +27,8 @@ def test_non_discrete_actions_are_rejected(env):
         (dict(actor_lambda=-0.1), r"actor_lambda must be in \(0, 1\]"),
         (dict(advantage_learning=1.0), r"advantage_learning must be in \[0, 1\), got 1.0"),
         (dict(gamma=1.2), r"gamma must be in \[0, 1\]"),
+        (dict(image_shift=-1), r"image_shift must be an integer >= 0"),
+        (dict(image_shift=4), r"image_shift=4 moves image observations, and Discrete\(2\) holds none"),
         (dict(actor_update="parallel"), r"actor_update must be one of \('sequential', 'joint'\)"),
         (dict(n_critics=4, policy_kwargs=dict(n_critics=8)), r"BDPI\(n_critics=...\)"),
         (dict(policy_kwargs=dict(net_arch=dict(pi=[8], vf=[8]))), "net_arch keys must be 'pi' and 'qf'"),

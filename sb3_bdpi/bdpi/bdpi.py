@@ -12,6 +12,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import update_learning_rate
 
@@ -24,6 +25,7 @@ from sb3_bdpi.bdpi.fits import BACKENDS, PyTorchFits, make_fits
 from sb3_bdpi.bdpi.masks import critic_masks, masked_rows
 from sb3_bdpi.bdpi.policies import BDPIPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
 from sb3_bdpi.bdpi.targets import critic_target
+from sb3_bdpi.common.augment import shift_images
 from sb3_bdpi.common.buffers import AdvisedDictReplayBuffer, AdvisedReplayBuffer
 from sb3_bdpi.common.fading import Share, current, fading
 from sb3_bdpi.common.imports import import_object
@@ -129,6 +131,9 @@ class BDPI(OffPolicyAlgorithm):
         robot lacks: a camera learner's critics then learn what the walls cost from the
         proximity readings (``"proximity"``), where from the frames they had not (docs/results.md).
         Stored with each transition for s and s' (:mod:`sb3_bdpi.common.privileged`)
+    :param image_shift: Pixels by which training moves every replayed image observation, a random
+        shift per sample along each axis (DrQ's augmentation, :mod:`sb3_bdpi.common.augment`);
+        0 (the default): the frames as stored. Deployment and acting see the frames unchanged
     :param replay_buffer_class: Replay buffer class to use. If ``None``, it will be automatically selected.
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
     :param optimize_memory_usage: Enable a memory efficient variant of the replay buffer
@@ -182,6 +187,7 @@ class BDPI(OffPolicyAlgorithm):
         learning_advice: Share = 0.0,
         advised_episodes: Share = 1.0,
         critic_obs_key: str | None = None,
+        image_shift: int = 0,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
@@ -251,6 +257,7 @@ class BDPI(OffPolicyAlgorithm):
         self.critic_obs_key = critic_obs_key
         self.critic_inputs = InfoObservations(critic_obs_key) if critic_obs_key is not None else None
         self.critic_observation_space: spaces.Box | None = None  # found at the first setup
+        self.image_shift = image_shift
         self._check_hyperparameters()
 
         tl = fading("learning_advice", learning_advice)
@@ -264,6 +271,11 @@ class BDPI(OffPolicyAlgorithm):
             self._setup_model()
 
     def _setup_model(self) -> None:
+        if self.image_shift and not _has_images(self.observation_space):
+            raise ValueError(
+                f"image_shift={self.image_shift} moves image observations, and {self.observation_space} holds "
+                "none: use it with CnnPolicy or a Dict with an image entry, or set image_shift=0"
+            )
         self.policy_kwargs["n_critics"] = self.n_critics
         for key in ("features_extractor_class", "activation_fn"):
             # A "module:attr" string, as a zoo YAML file can carry it
@@ -368,6 +380,7 @@ class BDPI(OffPolicyAlgorithm):
             actor_lambda=self.actor_lambda,
             critic_epochs=self.critic_epochs,
             actor_epochs=self.actor_epochs,
+            image_shift=self.image_shift,
             actor_update=self.actor_update,
             backend=self.backend,
             learning_advice=self.learning_advice,
@@ -469,12 +482,15 @@ class BDPI(OffPolicyAlgorithm):
             # Every critic i gets its own minibatch b_i from the shared buffer: rows (N_c, B) of
             # the sampled batch (None: the batch holds the N_c minibatches in turn)
             batch, rows = self._sample_minibatches(batch_size)
-            s, s_next = policy.preprocess(batch.observations), policy.preprocess(batch.next_observations)
+            # image_shift: every replayed frame moved by a few pixels (DrQ), s and s' each their own
+            s = policy.preprocess(shift_images(batch.observations, self.image_shift))
             # A shared extractor encodes s once for the step; only the actor's fit trains it
             features_s = policy.encode_once(s)
-            # What the critics read of s and s': the observations, or the info entry (critic_obs_key)
-            c, c_next = (s, s_next)
-            if self.critic_inputs is not None:
+            # What the critics read of s and s': the observations, or the info entry (critic_obs_key;
+            # then s' as the actor sees it is not needed)
+            if self.critic_inputs is None:
+                c, c_next = s, policy.preprocess(shift_images(batch.next_observations, self.image_shift))
+            else:
                 c, c_next = batch.critic_observations, batch.next_critic_observations
             a, r, done = (
                 _per_critic(x, rows, self.n_critics) for x in (batch.actions.long(), batch.rewards, batch.dones)
@@ -581,6 +597,9 @@ def _check_arguments(**kwargs: Any) -> None:
         "actor_epochs",
     ):
         positive_int(name)
+    shift = kwargs["image_shift"]
+    if isinstance(shift, bool) or not isinstance(shift, (int, np.integer)) or shift < 0:
+        raise ValueError(f"image_shift must be an integer >= 0 (pixels), got {shift!r}")
     # batch_size > buffer_size is allowed: minibatches are drawn with replacement, as SB3 draws them
     if kwargs["n_steps"] != 1:
         raise ValueError(
@@ -610,6 +629,13 @@ def _check_arguments(**kwargs: Any) -> None:
             "Set the number of critics with BDPI(n_critics=...), not policy_kwargs['n_critics'] "
             f"(got n_critics={kwargs['n_critics']} and policy_kwargs n_critics={policy_kwargs['n_critics']})"
         )
+
+
+def _has_images(space: spaces.Space) -> bool:
+    """Whether an observation space is an image, or a Dict with one."""
+    if isinstance(space, spaces.Dict):
+        return any(is_image_space(sub) for sub in space.spaces.values())
+    return is_image_space(space)
 
 
 def _per_critic(x: th.Tensor, rows: th.Tensor | None, n_critics: int) -> th.Tensor:

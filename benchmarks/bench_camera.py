@@ -10,7 +10,8 @@ each distinct frame encoded once); the same with one encoder for actor and criti
 (``share_features_extractor=True``); both on the last 4 frames (``VecFrameStack``, the
 deployment profile's input); on 4 frames with privileged critics (``critic_obs_key="proximity"``:
 the critics an MLP on the proximity readings), with 1 and with 20 critic epochs (the deployment
-profile), and that with per-critic masks (``critic_sampling="masks"``); with the
+profile), and that with per-critic masks (``critic_sampling="masks"``) or with random shifts of
+the replayed frames (``image_shift=4``); with the
 parameter-free PooledImageExtractor (a 12x16 thumbnail of the 64x48 frame); and with a 16x12
 camera whose pixels are the features (the experiment's CPU profile).
 The bare env step rate (64x48) is printed as the baseline, and each rate as a fraction of it.
@@ -62,6 +63,13 @@ ENCODERS = {
         (64, 48),
         dict(net_arch=[100]),
         dict(PRIVILEGED, critic_epochs=20, critic_sampling="masks"),
+        4,
+    ),
+    # The same with DrQ's random shifts of the replayed frames (image_shift), up to 4 pixels
+    "CnnPolicy, 4 stacked frames, privileged critics, 20 epochs, image_shift 4": (
+        (64, 48),
+        dict(net_arch=[100]),
+        dict(PRIVILEGED, critic_epochs=20, image_shift=4),
         4,
     ),
     "PooledImageExtractor 12x16": ((64, 48), dict(SMALL_CNN, features_extractor_class=PooledImageExtractor), {}, 1),

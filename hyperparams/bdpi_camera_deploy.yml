@@ -55,6 +55,8 @@ EpuckCamera-v0:
   # (bench_camera.py, alone).
   critic_obs_key: 'proximity'
   critic_epochs: 20
+  # No image_shift (DrQ's random shifts of the replayed frames): 4 pixels scored 22.2 below this
+  # profile over 4 paired selection seeds (1, 12, 18, 19), 6 of 40 poses below 0 against 2.
   # The paper's camera epochs for the actor: 1 per step.
   actor_epochs: 1
   # The paper's ensemble and minibatch.
@@ -68,6 +70,9 @@ EpuckCamera-v0:
   n_critic_iterations: 1
   critic_alpha: 0.2
   actor_lambda: 0.05
+  # The Braitenberg controller, though epuck_gym:WheelAwareController (advisor_obs_key
+  # 'proximity_and_wheels') drives better alone (296.7 on the fixed poses): as this profile's
+  # teacher its students scored 181.4 against 220.9 on the selection poses (seeds 1 and 12).
   advisor: 'epuck_gym:BraitenbergController'
   advisor_obs_key: 'proximity'
   acting_advice: True

@@ -71,7 +71,7 @@ EpuckCamera-v0:
   critic_alpha: 0.2
   actor_lambda: 0.05
   # The Braitenberg controller, though epuck_gym:WheelAwareController (advisor_obs_key
-  # 'proximity_and_wheels') drives better alone (296.7 on the fixed poses): as this profile's
+  # 'proximity_and_wheels') drives better alone (296.9 on the fixed poses): as this profile's
   # teacher its students scored 181.4 against 220.9 on the selection poses (seeds 1 and 12).
   advisor: 'epuck_gym:BraitenbergController'
   advisor_obs_key: 'proximity'

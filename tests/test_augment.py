@@ -1,8 +1,8 @@
 """image_shift: DrQ's random shifts of the replayed frames, in training only."""
 
-import numpy as np
 import pytest
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.envs import FakeImageEnv
 
 from sb3_bdpi import BDPI
@@ -22,7 +22,9 @@ def shifted_by(image: th.Tensor, dy: int, dx: int) -> th.Tensor:
 def test_each_image_moves_by_at_most_pad_pixels_all_channels_alike(dtype):
     th.manual_seed(0)
     images = (th.rand(64, 6, 12, 16) * 255).to(dtype)
+    before = images.clone()
     out = random_shift(images, 2)
+    assert th.equal(images, before)  # a new tensor: the caller's batch is not moved in place
     assert out.shape == images.shape and out.dtype == dtype
     shifts = set()
     for image, moved in zip(images, out):
@@ -32,34 +34,47 @@ def test_each_image_moves_by_at_most_pad_pixels_all_channels_alike(dtype):
     assert len(shifts) > 10  # each image its own shift, of the 25
 
 
-def test_no_shift_and_vectors_pass_through():
-    images, vectors = th.rand(4, 3, 8, 8), th.rand(4, 5)
-    assert random_shift(images, 0) is images and shift_images(vectors, 3) is vectors
-    batch = shift_images({"camera": images, "state": vectors}, 1)
-    assert batch["state"] is vectors and batch["camera"].shape == images.shape
-    assert not th.equal(batch["camera"], images)
+def test_no_shift_and_what_is_not_an_image_passes_through():
+    th.manual_seed(0)
+    images, vectors, table = th.rand(4, 3, 8, 8), th.rand(4, 5), th.rand(4, 2, 3)
+    camera, state = spaces.Box(0, 1, (3, 8, 8)), spaces.Box(0, 1, (5,))
+    assert random_shift(images, 0) is images and shift_images(vectors, 3, state) is vectors
+    space = spaces.Dict({"camera": camera, "state": state, "table": spaces.Box(0, 1, (2, 3))})
+    batch = shift_images({"camera": images, "state": vectors, "table": table}, 1, space)
+    assert batch["state"] is vectors and batch["table"] is table  # only (C, H, W) entries move
+    assert batch["camera"].shape == images.shape and not th.equal(batch["camera"], images)
 
 
-def test_the_actor_trains_on_shifted_copies_and_the_stored_frames_stay():
-    env = FakeImageEnv(screen_height=24, screen_width=24, n_channels=3)
-    model = BDPI("CnnPolicy", env, seed=0, image_shift=3, **TINY).learn(40)
-    stored = model.replay_buffer.observations[: model.replay_buffer.pos, 0].copy()
-    frames = th.as_tensor(stored, dtype=th.float32) / 255  # (N, C, H, W), as the networks read them
-    seen = []
-    hook = model.policy.actor.features_extractor.register_forward_pre_hook(lambda m, inputs: seen.append(inputs[0]))
-    model.train(gradient_steps=1, batch_size=8)
-    hook.remove()
-    np.testing.assert_array_equal(model.replay_buffer.observations[: model.replay_buffer.pos, 0], stored)
-    batch = seen[0]
+def assert_shifted_copies(batch: th.Tensor, frames: th.Tensor, pad: int) -> None:
+    """Each image of ``batch`` is one of ``frames`` moved by at most ``pad`` pixels, most of them moved."""
     moved = 0
     for image in batch:
-        candidates = [
-            (i, dy, dx)
-            for i in range(len(frames))
-            for dy in range(-3, 4)
-            for dx in range(-3, 4)
-            if th.allclose(shifted_by(frames[i], dy, dx), image)
+        shifts = [
+            (dy, dx)
+            for frame in frames
+            for dy in range(-pad, pad + 1)
+            for dx in range(-pad, pad + 1)
+            if th.allclose(shifted_by(frame, dy, dx), image)
         ]
-        assert candidates  # a stored frame, moved by at most 3 pixels
-        moved += all((dy, dx) != (0, 0) for _, dy, dx in candidates)
+        assert shifts  # a stored frame, moved by at most pad pixels
+        moved += (0, 0) not in shifts
     assert moved >= len(batch) // 2  # 48 of 49 shifts move the frame
+
+
+def test_the_actor_and_frame_critics_train_on_shifted_copies_of_the_stored_frames():
+    env = FakeImageEnv(screen_height=24, screen_width=24, n_channels=3)
+    model = BDPI("CnnPolicy", env, seed=0, image_shift=3, **TINY).learn(40)
+    buffer = model.replay_buffer
+    frames = th.as_tensor(buffer.observations[: buffer.pos, 0], dtype=th.float32) / 255  # as the networks read them
+    frames = th.cat([frames, th.as_tensor(buffer.next_observations[: buffer.pos, 0], dtype=th.float32) / 255])
+    seen = {"actor": [], "critics": []}
+    hooks = [
+        net.features_extractor.register_forward_pre_hook(lambda m, inputs, name=name: seen[name].append(inputs[0]))
+        for name, net in (("actor", model.policy.actor), ("critics", model.policy.critic))
+    ]
+    model.train(gradient_steps=1, batch_size=8)
+    for hook in hooks:
+        hook.remove()
+    assert_shifted_copies(seen["actor"][0], frames, 3)
+    assert_shifted_copies(seen["critics"][0], frames, 3)  # Q^A(s, .)
+    assert_shifted_copies(seen["critics"][1], frames, 3)  # Q(s', .), s' with its own shift

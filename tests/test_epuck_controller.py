@@ -80,6 +80,8 @@ def test_wheel_aware_contract():
         ctrl(np.zeros((4, 8)))  # the proximity readings alone: it needs the wheel speeds too
     with pytest.raises(ValueError, match="inner_limit"):
         WheelAwareController(inner_limit=1.0)
+    with pytest.raises(ValueError, match="no decelerate"):
+        WheelAwareController(decelerate=0.5)  # a Braitenberg argument this rule has no use for
 
 
 def test_wheel_aware_brakes_then_turns_away():
@@ -89,6 +91,13 @@ def test_wheel_aware_brakes_then_turns_away():
     assert ctrl(wall_ahead_at(0.0, 0.25)).argmax() == 2  # stopped on the inner side: speed up the outer one
     assert ctrl(wall_ahead_at(-0.5, 0.75)).argmax() == 2  # pivoting away: keep turning
     assert ctrl(wall_ahead_at(-0.5, 1.0)).argmax() == 4  # outer wheel at top speed: brake, then turn again
+    assert ctrl(wall_ahead_at(7e-17, 0.25)).argmax() == 2  # a stopped wheel, as float sums of 0.25 steps read it
+    # The mirror image: the wall nearer on the left, so the left wheel is the outer one
+    mirrored = wall_ahead_at(0.25, 0.0)
+    mirrored[[0, 7]] = mirrored[[7, 0]]
+    assert ctrl(mirrored).argmax() == 1
+    mirrored[8:] = 1.0, 1.0
+    assert ctrl(mirrored).argmax() == 4
     # Away from walls it is the Braitenberg rule, whatever the wheels do.
     for reading in (np.zeros(8), np.eye(8)[6] * 0.2, np.eye(8)[1] * 0.2):
         expected = BraitenbergController()(reading).argmax()

@@ -74,19 +74,24 @@ class BraitenbergController:
         if prox.shape[-1:] != (8,) or prox.ndim not in (1, 2):
             raise ValueError(f"proximity must have shape (8,) or (n, 8), got {prox.shape}")
         batch = prox.reshape(-1, 8)
-        right = (batch[:, _RIGHT] * self.weights).max(axis=1)
-        left = (batch[:, _LEFT] * self.weights).max(axis=1)
-        near = np.maximum(left, right)
-        # Obstacle on the left: speed up the left wheel (turn right), and vice versa.
-        turn = np.where(left >= right, ACCELERATE_LEFT, ACCELERATE_RIGHT)
-        forward = (near < self.start) | (batch[:, _REAR].max(axis=1) > self.rear_limit)
-        brake = ~forward & (near > self.full)
+        turn, forward, brake = self._situation(batch)
         rows = np.arange(batch.shape[0])
         probs = np.zeros((batch.shape[0], N_ACTIONS), dtype=np.float32)
         probs[rows, ACCELERATE_BOTH] = forward
         probs[rows, turn] = np.where(forward, 0.0, np.where(brake, 1.0 - self.decelerate, 1.0))
         probs[rows, DECELERATE_BOTH] = np.where(brake, self.decelerate, 0.0)
         return probs[0] if prox.ndim == 1 else probs
+
+    def _situation(self, batch: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For (n, 8) readings: the turning action (away from the nearer side), and where the rule
+        drives forward and where it also brakes (``near > full``)."""
+        right = (batch[:, _RIGHT] * self.weights).max(axis=1)
+        left = (batch[:, _LEFT] * self.weights).max(axis=1)
+        near = np.maximum(left, right)
+        # Obstacle on the left: speed up the left wheel (turn right), and vice versa.
+        turn = np.where(left >= right, ACCELERATE_LEFT, ACCELERATE_RIGHT)
+        forward = (near < self.start) | (batch[:, _REAR].max(axis=1) > self.rear_limit)
+        return turn, forward, ~forward & (near > self.full)
 
     def predict(self, proximity: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray | int:
         """Sample an action per row from the probabilities (the most likely one without ``rng``)."""
@@ -118,6 +123,8 @@ class WheelAwareController(BraitenbergController):
     """
 
     def __init__(self, inner_limit: float = 0.0, **braitenberg_kwargs: float) -> None:
+        if "decelerate" in braitenberg_kwargs:
+            raise ValueError("WheelAwareController does not sample: it takes no decelerate probability")
         super().__init__(**braitenberg_kwargs)
         if not -1.0 <= inner_limit < 1.0:
             raise ValueError(f"inner_limit must be in [-1, 1) (a wheel speed / top speed), got {inner_limit!r}")
@@ -133,13 +140,15 @@ class WheelAwareController(BraitenbergController):
             )
         batch = obs.reshape(-1, 10)
         probs = super().__call__(batch[:, :8])
-        rows = np.flatnonzero(probs[:, DECELERATE_BOTH] > 0)  # where the memoryless rule samples
-        turn = np.where(probs[rows, ACCELERATE_LEFT] > 0, ACCELERATE_LEFT, ACCELERATE_RIGHT)
+        turn, _, brake = self._situation(batch[:, :8])
+        rows = np.flatnonzero(brake)  # where the memoryless rule samples turn or brake
+        turn = turn[rows]
         outer = np.where(turn == ACCELERATE_LEFT, batch[rows, 8], batch[rows, 9])
         inner = np.where(turn == ACCELERATE_LEFT, batch[rows, 9], batch[rows, 8])
         # At top speed "accelerate outer" changes nothing; braking then also slows the inner
-        # wheel further back, and the next step accelerates the outer one again.
-        turning = (inner <= self.inner_limit) & (outer < 1.0)
+        # wheel further back, and the next step accelerates the outer one again. The wheel
+        # speeds are sums of 0.25 steps: a stopped wheel reads within float rounding of 0.
+        turning = (inner <= self.inner_limit + 1e-9) & (outer < 1.0 - 1e-9)
         probs[rows] = 0.0
         probs[rows, np.where(turning, turn, DECELERATE_BOTH)] = 1.0
         return probs[0] if obs.ndim == 1 else probs

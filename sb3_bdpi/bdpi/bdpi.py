@@ -12,7 +12,6 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import update_learning_rate
 
@@ -25,7 +24,7 @@ from sb3_bdpi.bdpi.fits import BACKENDS, PyTorchFits, make_fits
 from sb3_bdpi.bdpi.masks import critic_masks, masked_rows
 from sb3_bdpi.bdpi.policies import BDPIPolicy, CnnPolicy, MlpPolicy, MultiInputPolicy
 from sb3_bdpi.bdpi.targets import critic_target
-from sb3_bdpi.common.augment import shift_images
+from sb3_bdpi.common.augment import holds_images, shift_images
 from sb3_bdpi.common.buffers import AdvisedDictReplayBuffer, AdvisedReplayBuffer
 from sb3_bdpi.common.fading import Share, current, fading
 from sb3_bdpi.common.imports import import_object
@@ -131,9 +130,10 @@ class BDPI(OffPolicyAlgorithm):
         robot lacks: a camera learner's critics then learn what the walls cost from the
         proximity readings (``"proximity"``), where from the frames they had not (docs/results.md).
         Stored with each transition for s and s' (:mod:`sb3_bdpi.common.privileged`)
-    :param image_shift: Pixels by which training moves every replayed image observation, a random
-        shift per sample along each axis (DrQ's augmentation, :mod:`sb3_bdpi.common.augment`);
-        0 (the default): the frames as stored. Deployment and acting see the frames unchanged
+    :param image_shift: Up to how many pixels training moves every replayed image observation: a
+        random shift in ``[-image_shift, image_shift]`` per sample along each axis (DrQ's
+        augmentation, :mod:`sb3_bdpi.common.augment`); 0 (the default): the frames as stored.
+        Deployment and acting see the frames unchanged
     :param replay_buffer_class: Replay buffer class to use. If ``None``, it will be automatically selected.
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
     :param optimize_memory_usage: Enable a memory efficient variant of the replay buffer
@@ -271,10 +271,11 @@ class BDPI(OffPolicyAlgorithm):
             self._setup_model()
 
     def _setup_model(self) -> None:
-        if self.image_shift and not _has_images(self.observation_space):
+        if self.image_shift and not holds_images(self.observation_space):
             raise ValueError(
                 f"image_shift={self.image_shift} moves image observations, and {self.observation_space} holds "
-                "none: use it with CnnPolicy or a Dict with an image entry, or set image_shift=0"
+                "none (a Box of shape (C, H, W)): use it with CnnPolicy or a Dict with an image entry, or set "
+                "image_shift=0"
             )
         self.policy_kwargs["n_critics"] = self.n_critics
         for key in ("features_extractor_class", "activation_fn"):
@@ -483,13 +484,14 @@ class BDPI(OffPolicyAlgorithm):
             # the sampled batch (None: the batch holds the N_c minibatches in turn)
             batch, rows = self._sample_minibatches(batch_size)
             # image_shift: every replayed frame moved by a few pixels (DrQ), s and s' each their own
-            s = policy.preprocess(shift_images(batch.observations, self.image_shift))
+            s = policy.preprocess(shift_images(batch.observations, self.image_shift, policy.observation_space))
             # A shared extractor encodes s once for the step; only the actor's fit trains it
             features_s = policy.encode_once(s)
             # What the critics read of s and s': the observations, or the info entry (critic_obs_key;
             # then s' as the actor sees it is not needed)
             if self.critic_inputs is None:
-                c, c_next = s, policy.preprocess(shift_images(batch.next_observations, self.image_shift))
+                s_next = shift_images(batch.next_observations, self.image_shift, policy.observation_space)
+                c, c_next = s, policy.preprocess(s_next)
             else:
                 c, c_next = batch.critic_observations, batch.next_critic_observations
             a, r, done = (
@@ -629,13 +631,6 @@ def _check_arguments(**kwargs: Any) -> None:
             "Set the number of critics with BDPI(n_critics=...), not policy_kwargs['n_critics'] "
             f"(got n_critics={kwargs['n_critics']} and policy_kwargs n_critics={policy_kwargs['n_critics']})"
         )
-
-
-def _has_images(space: spaces.Space) -> bool:
-    """Whether an observation space is an image, or a Dict with one."""
-    if isinstance(space, spaces.Dict):
-        return any(is_image_space(sub) for sub in space.spaces.values())
-    return is_image_space(space)
 
 
 def _per_critic(x: th.Tensor, rows: th.Tensor | None, n_critics: int) -> th.Tensor:

@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Any
 
 import torch as th
+from gymnasium import spaces
 
 
 def random_shift(images: th.Tensor, pad: int) -> th.Tensor:
@@ -27,11 +28,23 @@ def random_shift(images: th.Tensor, pad: int) -> th.Tensor:
     return images.flatten(2).gather(2, pixels.expand(n, channels, -1)).view(n, channels, height, width)
 
 
-def shift_images(obs: Any, pad: int) -> Any:
-    """:func:`random_shift` on every image of an observation batch: the tensor itself if it holds
-    images, else a dict's image entries; vectors pass through."""
+def is_image(space: spaces.Space) -> bool:
+    """Whether observations of ``space`` are images to shift: a Box of (C, H, W), any dtype."""
+    return isinstance(space, spaces.Box) and len(space.shape) == 3
+
+
+def holds_images(space: spaces.Space) -> bool:
+    """Whether an observation space is an image, or a Dict with one."""
+    if isinstance(space, spaces.Dict):
+        return any(is_image(sub) for sub in space.spaces.values())
+    return is_image(space)
+
+
+def shift_images(obs: Any, pad: int, space: spaces.Space) -> Any:
+    """:func:`random_shift` on every image of an observation batch of ``space``: the tensor itself
+    if the space is an image, else a Dict's image entries; the rest passes through."""
     if pad == 0:
         return obs
-    if isinstance(obs, dict):
-        return {key: shift_images(value, pad) for key, value in obs.items()}
-    return random_shift(obs, pad) if obs.ndim == 4 else obs
+    if isinstance(space, spaces.Dict):
+        return {key: shift_images(value, pad, space[key]) for key, value in obs.items()}
+    return random_shift(obs, pad) if is_image(space) else obs

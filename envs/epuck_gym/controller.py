@@ -115,9 +115,10 @@ class WheelAwareController(BraitenbergController):
     Where :class:`BraitenbergController` samples "turn away" or "decelerate both" (``near >
     full``), this rule looks at how the robot moves: it decelerates both while the inner wheel
     (on the side it turns towards, away from the wall) still drives forward, then accelerates the
-    outer wheel, so the robot stops and pivots away. A greedy policy thus turns instead of cycling forward/brake
-    against a wall, which the memoryless rule can only avoid by sampling. Elsewhere it is the
-    Braitenberg rule (its ``start``, ``full``, ``rear_limit`` and ``weights``).
+    outer wheel, so the robot stops and pivots away. A greedy policy thus turns instead of cycling
+    forward/brake against a wall, which the memoryless rule can only avoid by sampling. Elsewhere
+    it is the Braitenberg rule (its ``start``, ``full``, ``rear_limit`` and ``weights``; it takes
+    no ``decelerate``).
 
     :param inner_limit: inner wheel speed (fraction of top speed) at or below which it turns.
     """

@@ -73,25 +73,25 @@ class BraitenbergController:
         prox = np.asarray(proximity, dtype=np.float64)
         if prox.shape[-1:] != (8,) or prox.ndim not in (1, 2):
             raise ValueError(f"proximity must have shape (8,) or (n, 8), got {prox.shape}")
-        batch = prox.reshape(-1, 8)
-        turn, forward, brake = self._situation(batch)
-        rows = np.arange(batch.shape[0])
-        probs = np.zeros((batch.shape[0], N_ACTIONS), dtype=np.float32)
-        probs[rows, ACCELERATE_BOTH] = forward
-        probs[rows, turn] = np.where(forward, 0.0, np.where(brake, 1.0 - self.decelerate, 1.0))
-        probs[rows, DECELERATE_BOTH] = np.where(brake, self.decelerate, 0.0)
+        probs, _, _ = self._rule(prox.reshape(-1, 8))
         return probs[0] if prox.ndim == 1 else probs
 
-    def _situation(self, batch: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """For (n, 8) readings: the turning action (away from the nearer side), and where the rule
-        drives forward and where it also brakes (``near > full``)."""
+    def _rule(self, batch: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For (n, 8) readings: the action probabilities, the turning action (away from the
+        nearer side), and where the rule also brakes (``near > full``)."""
         right = (batch[:, _RIGHT] * self.weights).max(axis=1)
         left = (batch[:, _LEFT] * self.weights).max(axis=1)
         near = np.maximum(left, right)
         # Obstacle on the left: speed up the left wheel (turn right), and vice versa.
         turn = np.where(left >= right, ACCELERATE_LEFT, ACCELERATE_RIGHT)
         forward = (near < self.start) | (batch[:, _REAR].max(axis=1) > self.rear_limit)
-        return turn, forward, ~forward & (near > self.full)
+        brake = ~forward & (near > self.full)
+        rows = np.arange(batch.shape[0])
+        probs = np.zeros((batch.shape[0], N_ACTIONS), dtype=np.float32)
+        probs[rows, ACCELERATE_BOTH] = forward
+        probs[rows, turn] = np.where(forward, 0.0, np.where(brake, 1.0 - self.decelerate, 1.0))
+        probs[rows, DECELERATE_BOTH] = np.where(brake, self.decelerate, 0.0)
+        return probs, turn, brake
 
     def predict(self, proximity: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray | int:
         """Sample an action per row from the probabilities (the most likely one without ``rng``)."""
@@ -140,8 +140,7 @@ class WheelAwareController(BraitenbergController):
                 f"the two wheel speeds), got {obs.shape}"
             )
         batch = obs.reshape(-1, 10)
-        probs = super().__call__(batch[:, :8])
-        turn, _, brake = self._situation(batch[:, :8])
+        probs, turn, brake = self._rule(batch[:, :8])
         rows = np.flatnonzero(brake)  # where the memoryless rule samples turn or brake
         turn = turn[rows]
         outer = np.where(turn == ACCELERATE_LEFT, batch[rows, 8], batch[rows, 9])

@@ -70,11 +70,18 @@ RGB = 3
 
 def env_kwargs(model: BDPI) -> tuple[str, dict]:
     """The env id and frame size (or wheel speeds) a model was trained on, from its observation space."""
-    shape = model.observation_space.shape
+    shape = frame_shape(model)
     if len(shape) != 3:  # proximity; 2 more numbers when trained with observe_wheel_speeds
         return "EpuckProximity-v0", {"observe_wheel_speeds": True} if proximity_reading(model) > N_RAYS else {}
     height, width = shape[1:] if channels_first(shape) else shape[:2]
-    return "EpuckCamera-v0", {"camera_width": int(width), "camera_height": int(height)}
+    wheels = {"observe_wheel_speeds": True} if isinstance(model.observation_space, gym.spaces.Dict) else {}
+    return "EpuckCamera-v0", {"camera_width": int(width), "camera_height": int(height)} | wheels
+
+
+def frame_shape(model: BDPI) -> tuple[int, ...]:
+    """The shape of what a model observes, or of its image when it also observes its wheel speeds (a Dict)."""
+    space = model.observation_space
+    return space["image"].shape if isinstance(space, gym.spaces.Dict) else space.shape
 
 
 def env_kwarg(text: str) -> tuple[str, object]:
@@ -101,15 +108,18 @@ def proximity_reading(model: BDPI) -> int:
 def stacked_frames(model: BDPI) -> int:
     """How many frames (camera images or proximity readings) a model observes at once (the zoo's
     ``frame_stack``; 1 without)."""
-    shape = model.observation_space.shape
+    shape = frame_shape(model)
     if len(shape) != 3:
         return shape[0] // proximity_reading(model)
     channels = shape[0] if channels_first(shape) else shape[-1]
     return max(channels // RGB, 1)
 
 
-def stack_probe_frames(frames: np.ndarray, n: int) -> np.ndarray:
-    """Probe frames (consecutive, HWC) as an n-frame model sees them: each with its n - 1 predecessors."""
+def stack_probe_frames(frames: np.ndarray | dict[str, np.ndarray], n: int) -> np.ndarray | dict[str, np.ndarray]:
+    """Probe frames (consecutive, HWC) as an n-frame model sees them: each with its n - 1 predecessors
+    (each entry of a Dict observation alike)."""
+    if isinstance(frames, dict):
+        return {key: stack_probe_frames(entry, n) for key, entry in frames.items()}
     padded = np.concatenate([np.zeros((n - 1, *frames.shape[1:]), frames.dtype), frames])
     return np.concatenate([padded[k : k + len(frames)] for k in range(n)], axis=-1)
 

@@ -33,6 +33,8 @@ def test_deployed_actions_measures_a_model_beside_its_baselines(tmp_path):
     for name, kwargs in (("stacked proximity", {}), ("stacked wheels", {"observe_wheel_speeds": True})):
         proximity = VecFrameStack(DummyVecEnv([lambda kwargs=kwargs: gym.make("EpuckProximity-v0", **kwargs)]), 4)
         BDPI("MlpPolicy", proximity, n_critics=2, seed=0).save(tmp_path / f"{name}.zip")
+    odometry = VecFrameStack(DummyVecEnv([lambda: gym.make("EpuckCamera-v0", observe_wheel_speeds=True)]), 2)
+    BDPI("MultiInputPolicy", odometry, n_critics=2, seed=0).save(tmp_path / "camera wheels.zip")
     out = tmp_path / "deployed.csv"
     run(
         "deployed_actions.py",
@@ -41,6 +43,7 @@ def test_deployed_actions_measures_a_model_beside_its_baselines(tmp_path):
         f"stacked={tmp_path / 'stacked.zip'}",
         f"stacked proximity={tmp_path / 'stacked proximity.zip'}",
         f"stacked wheels={tmp_path / 'stacked wheels.zip'}",
+        f"camera wheels={tmp_path / 'camera wheels.zip'}",
         "--poses",
         "2",
         "--steps",
@@ -50,11 +53,12 @@ def test_deployed_actions_measures_a_model_beside_its_baselines(tmp_path):
     )
     rows = {row["model"]: row for row in csv.DictReader(out.open())}
     controller = {"BraitenbergController (sampled)", "BraitenbergController (greedy)", "WheelAwareController"}
-    models = {"untrained", "wheels", "stacked", "stacked proximity", "stacked wheels"}
+    models = {"untrained", "wheels", "stacked", "stacked proximity", "stacked wheels", "camera wheels"}
     assert set(rows) == {*controller, "always accelerate both", *models}
     assert rows["stacked"]["env"] == "EpuckCamera-v0 16x12, 4 frames stacked"
     assert rows["stacked proximity"]["env"] == "EpuckProximity-v0, 4 frames stacked"
     assert rows["stacked wheels"]["env"] == "EpuckProximity-v0 + wheel speeds, 4 frames stacked"
+    assert rows["camera wheels"]["env"] == "EpuckCamera-v0 64x48 + wheel speeds, 2 frames stacked"
     assert rows["wheels"]["env"] == "EpuckProximity-v0 + wheel speeds"  # run on the observation it was made for
     model = rows["untrained"]
     assert model["env"] == "EpuckCamera-v0 16x12"  # the frame size the model was made for

@@ -168,7 +168,6 @@ def test_numpy_integer_actions_accepted():
         ({"speed_increment": float("nan")}, "speed_increment must be a positive"),
         ({"render_size": 0}, "render_size must be a positive integer"),
         ({"observe_wheel_speeds": "yes"}, "observe_wheel_speeds must be True or False"),
-        ({"obs_mode": "camera", "observe_wheel_speeds": True}, "applies to obs_mode='proximity' only"),
         ({"info_history": 0}, "info_history must be a positive integer"),
     ],
 )
@@ -248,6 +247,29 @@ def test_wheel_speeds_in_info_and_optionally_observed():
             assert np.array_equal(plain_info["proximity_and_wheels"], obs)
             assert env.observation_space.contains(obs)
         assert np.allclose(obs[8:], [-0.25, -0.5])
+    finally:
+        env.close()
+        plain.close()
+
+
+def test_a_camera_that_observes_its_wheel_speeds_sees_a_dict():
+    plain = gym.make("EpuckCamera-v0")
+    env = gym.make("EpuckCamera-v0", observe_wheel_speeds=True)
+    try:
+        assert env.observation_space == gym.spaces.Dict(
+            {"image": plain.observation_space, "wheel_speeds": gym.spaces.Box(-1.0, 1.0, (2,), np.float32)}
+        )
+        obs, _ = env.reset(seed=4)
+        plain_obs, _ = plain.reset(seed=4)
+        assert np.array_equal(obs["image"], plain_obs) and np.array_equal(obs["wheel_speeds"], [0.0, 0.0])
+        for action in (3, 2, 4):
+            obs, _, _, _, info = env.step(action)
+            plain_obs, _, _, _, _ = plain.step(action)
+            assert np.array_equal(obs["image"], plain_obs)  # the same physics and frame, two more numbers
+            assert np.array_equal(obs["wheel_speeds"], info["wheel_speeds"])
+            assert obs["wheel_speeds"] is not info["wheel_speeds"]
+            assert env.observation_space.contains(obs)
+        assert np.allclose(obs["wheel_speeds"], [0.0, 0.25])
     finally:
         env.close()
         plain.close()

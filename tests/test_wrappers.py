@@ -25,6 +25,25 @@ def test_stacked_frames_match_vec_frame_stack(env_id: str, shape: tuple[int, ...
     assert ours.observation_space.contains(observed)
 
 
+def test_stacked_dict_entries_match_vec_frame_stack() -> None:
+    # The camera robot that also observes its wheel speeds: each Dict entry is stacked on its own.
+    make = lambda: gym.make("EpuckCamera-v0", observe_wheel_speeds=True)  # noqa: E731
+    ours = StackedFrames(make(), 4)
+    zoo = VecFrameStack(DummyVecEnv([make]), 4)
+    zoo.seed(5)
+    expected = zoo.reset()
+    observed, _ = ours.reset(seed=5)
+    for action in [3, 3, 1, 4, 0, 2, 3, 3]:
+        assert observed["image"].shape == (48, 64, 12) and observed["wheel_speeds"].shape == (8,)
+        for key in ("image", "wheel_speeds"):
+            np.testing.assert_array_equal(observed[key], expected[key][0])
+        assert ours.observation_space.contains(observed)
+        expected = zoo.step(np.array([action]))[0]
+        observed = ours.step(action)[0]
+    # In quarters of the top speed the actions leave left 3 - 1 + 2 and right 2 - 1 + 1 + 2: both at top speed.
+    np.testing.assert_array_equal(observed["wheel_speeds"][-2:], [1.0, 1.0])
+
+
 def test_a_new_episode_starts_from_zeros() -> None:
     env = StackedFrames(gym.make("EpuckProximity-v0"), 3)
     env.reset(seed=0)

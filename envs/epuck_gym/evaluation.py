@@ -69,13 +69,14 @@ def controller_states(
     random_share: float = 0.0,
     info_key: str = "proximity",
     **env_kwargs: Any,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray | dict[str, np.ndarray], np.ndarray]:
     """Observations and ``info[info_key]`` along episodes driven by the BraitenbergController.
 
     Actions are sampled from the controller's probabilities, or uniformly with probability
     ``random_share`` (so that the robot also meets walls head-on). Used for probe states and
     imitation datasets: whatever observes the room, the controller's labels come from proximity.
-    ``info_key="proximity_and_wheels"`` also records the wheel speeds (the same states).
+    ``info_key="proximity_and_wheels"`` also records the wheel speeds (the same states). Dict
+    observations (a camera with ``observe_wheel_speeds``) come back as a dict of arrays.
 
     :param env: an env id (made with ``env_kwargs``, closed afterwards) or an env, e.g. one
         wrapped to observe what a learner observes (its last frames)
@@ -103,7 +104,10 @@ def controller_states(
     finally:
         if owned:
             environment.close()
-    return np.asarray(observations), np.asarray(entries, dtype=np.float32)
+    entries = np.asarray(entries, dtype=np.float32)
+    if observations and isinstance(observations[0], dict):
+        return {key: np.asarray([o[key] for o in observations]) for key in observations[0]}, entries
+    return np.asarray(observations), entries
 
 
 def _check_env_kwargs(env: gym.Env | str, env_kwargs: dict[str, Any]) -> bool:

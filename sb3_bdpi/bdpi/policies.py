@@ -10,7 +10,6 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import is_image_space, preprocess_obs
 from stable_baselines3.common.torch_layers import (
     BaseFeaturesExtractor,
-    CombinedExtractor,
     FlattenExtractor,
     create_mlp,
 )
@@ -19,7 +18,7 @@ from torch import nn
 
 from sb3_bdpi.bdpi import native
 from sb3_bdpi.bdpi.ensemble import EnsembleMLP, Layer, mlp_t, stacked_forward
-from sb3_bdpi.common.torch_layers import RobotCameraCNN
+from sb3_bdpi.common.torch_layers import CameraCombinedExtractor, RobotCameraCNN
 
 # The actor's logits stay within this range of their maximum: probabilities >= e^-40 / |A|
 LOGIT_RANGE = 40.0
@@ -186,7 +185,7 @@ class BDPIPolicy(BasePolicy):
             optimizer_kwargs=optimizer_kwargs,
             normalize_images=normalize_images,
         )
-        if not normalize_images and issubclass(features_extractor_class, RobotCameraCNN):
+        if not normalize_images and issubclass(features_extractor_class, (RobotCameraCNN, CameraCombinedExtractor)):
             # As SB3 does for NatureCNN: float images in [0, 1] pass the extractor's check
             self.features_extractor_kwargs.update(dict(normalized_image=True))
         if net_arch is None:
@@ -345,10 +344,12 @@ class CnnPolicy(BDPIPolicy):
 
 
 class MultiInputPolicy(BDPIPolicy):
-    """BDPI policy for Dict observations: :class:`BDPIPolicy` with the CombinedExtractor
-    features extractor by default. Takes the same arguments."""
+    """BDPI policy for Dict observations: :class:`BDPIPolicy` with the
+    :class:`~sb3_bdpi.common.torch_layers.CameraCombinedExtractor` features extractor by default
+    (SB3's ``CombinedExtractor`` with :class:`CnnPolicy`'s ``RobotCameraCNN`` for image entries;
+    pass ``CombinedExtractor`` for SB3's NatureCNN). Takes the same arguments."""
 
     def __init__(
-        self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor, **kwargs: Any
+        self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = CameraCombinedExtractor, **kwargs: Any
     ) -> None:
         super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)

@@ -74,3 +74,37 @@ class RobotCameraCNN(BaseFeaturesExtractor):
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
         return self.linear(self.cnn(observations))
+
+
+class CameraCombinedExtractor(BaseFeaturesExtractor):
+    """SB3's ``CombinedExtractor`` with :class:`RobotCameraCNN` for the image entries of a Dict.
+
+    Each image entry goes through its own :class:`RobotCameraCNN` (NatureCNN in SB3's version,
+    about 3x the cost on robot-camera frames), every other entry is flattened, and the features
+    are concatenated in the Dict's key order. For a camera robot that also reads, e.g., its
+    wheel speeds (``EpuckCamera-v0`` with ``observe_wheel_speeds=True``).
+
+    :param observation_space: a Dict space (SB3 transposes channel-last image entries)
+    :param cnn_output_dim: features of each image entry
+    :param normalized_image: whether the image entries are already scaled to [0, 1]
+    """
+
+    def __init__(
+        self, observation_space: spaces.Dict, cnn_output_dim: int = 64, normalized_image: bool = False
+    ) -> None:
+        if not isinstance(observation_space, spaces.Dict):
+            raise ValueError(f"CameraCombinedExtractor needs a Dict observation space, got {observation_space}")
+        extractors: dict[str, nn.Module] = {}
+        features_dim = 0
+        for key, subspace in observation_space.spaces.items():
+            if is_image_space(subspace, check_channels=False, normalized_image=normalized_image):
+                extractors[key] = RobotCameraCNN(subspace, cnn_output_dim, normalized_image)
+                features_dim += cnn_output_dim
+            else:
+                extractors[key] = nn.Flatten()
+                features_dim += spaces.flatdim(subspace)
+        super().__init__(observation_space, features_dim)
+        self.extractors = nn.ModuleDict(extractors)
+
+    def forward(self, observations: dict[str, th.Tensor]) -> th.Tensor:
+        return th.cat([extractor(observations[key]) for key, extractor in self.extractors.items()], dim=1)

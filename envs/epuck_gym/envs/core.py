@@ -245,10 +245,13 @@ class EpuckEnv(gym.Env):
     :param ray_length: proximity ray length from the body surface in metres (default robot only; 0.2).
     :param speed_increment: wheel speed change per accelerate/decelerate action in rad/s
         (default task only; a quarter of the robot's top speed).
-    :param observe_wheel_speeds: proximity mode only: append ``info["wheel_speeds"]`` to the
-        observation (shape ``(n_rays + 2,)``). The paper's robot observes its proximity sensors
-        only; without its wheel speeds a memoryless policy cannot tell a robot pressed against a
-        wall at top speed from one at rest there (docs/results.md, "The source").
+    :param observe_wheel_speeds: also observe ``info["wheel_speeds"]`` (what the robot commands
+        its motors, which a real robot knows without a sensor): in proximity mode appended to the
+        readings (shape ``(n_rays + 2,)``); in camera mode a ``Dict`` observation,
+        ``{"image": frame, "wheel_speeds": (2,) float32}`` (for ``MultiInputPolicy``). The paper's
+        robots observe their sensors only; without its wheel speeds a memoryless policy cannot tell
+        a robot pressed against a wall at top speed from one at rest there (docs/results.md, "The
+        source").
     :param info_history: with ``k > 1``, ``info`` also holds ``"proximity_history"`` and
         ``"proximity_and_wheels_history"``: the last ``k`` of each, oldest first, zeros before
         the episode's first step, as a policy trained on the proximity env with the zoo's
@@ -294,11 +297,6 @@ class EpuckEnv(gym.Env):
         self.render_size = positive_int("render_size", render_size)
         if not isinstance(observe_wheel_speeds, bool | np.bool_):
             raise ValueError(f"observe_wheel_speeds must be True or False, got {observe_wheel_speeds!r}")
-        if observe_wheel_speeds and obs_mode != "proximity":
-            raise ValueError(
-                f"observe_wheel_speeds applies to obs_mode='proximity' only (got obs_mode={obs_mode!r}); "
-                "a camera learner's advisor can read info['proximity_and_wheels']"
-            )
         self.observe_wheel_speeds = bool(observe_wheel_speeds)
         self.info_history = positive_int("info_history", info_history)
         # The camera, ray and speed arguments configure the default robot and task (None: their defaults).
@@ -335,8 +333,10 @@ class EpuckEnv(gym.Env):
         elif obs_mode == "proximity":
             self.observation_space = spaces.Box(0.0, 1.0, (self.robot.n_rays,), np.float32)
         else:
-            self.observation_space = spaces.Box(
-                0, 255, (self.robot.camera_height, self.robot.camera_width, 3), np.uint8
+            image = spaces.Box(0, 255, (self.robot.camera_height, self.robot.camera_width, 3), np.uint8)
+            wheels = spaces.Box(-1.0, 1.0, (2,), np.float32)
+            self.observation_space = (
+                spaces.Dict({"image": image, "wheel_speeds": wheels}) if self.observe_wheel_speeds else image
             )
         self._camera = obs_mode == "camera"
         self._ray_length = self.robot.ray_length
@@ -432,6 +432,8 @@ class EpuckEnv(gym.Env):
         proximity_and_wheels = np.concatenate((proximity, wheels))
         if self._camera:
             obs = self.robot.camera(x, y, theta)
+            if self.observe_wheel_speeds:
+                obs = {"image": obs, "wheel_speeds": wheels.copy()}
         else:
             obs = proximity_and_wheels.copy() if self.observe_wheel_speeds else proximity.copy()
         info = {

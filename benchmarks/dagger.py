@@ -16,7 +16,7 @@ actions, as the imitation ceiling's frames), each later one by the current stude
 teacher's action probabilities; after each round the student is fitted by cross-entropy to all
 frames so far (the aggregate dataset), ``--epochs`` epochs per round, continuing from the
 previous round's weights. ``--frame-stack N``: the student sees its last N frames, as the
-deployment profile's does (its 4).
+deployment profile's does (its 4). ``--teacher`` and ``--wheel-speeds``: as imitation_ceiling.py's.
 """
 
 from __future__ import annotations
@@ -31,8 +31,10 @@ from pathlib import Path
 
 import numpy as np
 from imitation_ceiling import (
+    TEACHERS,
     add_camera_fov_argument,
     add_frame_stack_argument,
+    add_teacher_arguments,
     advised_frames,
     camera_actor,
     camera_env,
@@ -40,23 +42,33 @@ from imitation_ceiling import (
     fit_to_advice,
 )
 
-import epuck_gym
 
-
-def student_frames(model, steps: int, seed: int, frame_stack: int = 1, **env_kwargs) -> tuple[np.ndarray, np.ndarray]:
+def student_frames(
+    model, steps: int, seed: int, frame_stack: int = 1, teacher: str = "braitenberg", **env_kwargs
+) -> tuple[np.ndarray | dict[str, np.ndarray], np.ndarray]:
     """Frames of episodes the student drives alone (greedy), with the teacher's probabilities there."""
+    controller_class, key = TEACHERS[teacher]
     env = camera_env(frame_stack, **env_kwargs)
-    frames, proximity = [], []
+    frames, readings = [], []
     obs, info = env.reset(seed=seed)
     for _ in range(steps):
         frames.append(obs)
-        proximity.append(info["proximity"])
+        readings.append(info[key])
         action, _ = model.predict(obs, deterministic=True)
         obs, _, terminated, truncated, info = env.step(int(action))
         if terminated or truncated:
             obs, info = env.reset()
     env.close()
-    return np.asarray(frames), epuck_gym.BraitenbergController()(np.asarray(proximity, dtype=np.float32))
+    advice = controller_class()(np.asarray(readings, np.float32))
+    if isinstance(frames[0], dict):  # a camera that observes its wheel speeds
+        return {entry: np.asarray([f[entry] for f in frames]) for entry in frames[0]}, advice
+    return np.asarray(frames), advice
+
+
+def joined(old: np.ndarray | dict, new: np.ndarray | dict) -> np.ndarray | dict:
+    if isinstance(old, dict):
+        return {key: np.concatenate([old[key], new[key]]) for key in old}
+    return np.concatenate([old, new])
 
 
 def main() -> None:
@@ -69,6 +81,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     add_camera_fov_argument(parser)
     add_frame_stack_argument(parser)
+    add_teacher_arguments(parser)
     args = parser.parse_args()
     if args.rounds < 1 or args.steps < args.rounds:
         parser.error("need --rounds >= 1 and --steps >= --rounds")
@@ -76,19 +89,19 @@ def main() -> None:
     camera = camera_kwargs(args)
     model = camera_actor(args.seed, args.frame_stack, **camera)
     start = time.perf_counter()
-    frames, advice = advised_frames(per_round, args.seed, args.random_share, args.frame_stack, **camera)
+    frames, advice = advised_frames(per_round, args.seed, args.random_share, args.frame_stack, args.teacher, **camera)
     optimizer = None
     for round_ in range(args.rounds):
         if round_ > 0:  # the student drives: frames of its own states, labelled by the teacher
             new_frames, new_advice = student_frames(
-                model, per_round, args.seed + 100 * round_, args.frame_stack, **camera
+                model, per_round, args.seed + 100 * round_, args.frame_stack, args.teacher, **camera
             )
-            frames, advice = np.concatenate([frames, new_frames]), np.concatenate([advice, new_advice])
-        print(f"round {round_ + 1}/{args.rounds}: {len(frames)} labelled frames", flush=True)
+            frames, advice = joined(frames, new_frames), np.concatenate([advice, new_advice])
+        print(f"round {round_ + 1}/{args.rounds}: {len(advice)} labelled frames", flush=True)
         optimizer = fit_to_advice(
             model, frames, advice, args.epochs, seed=args.seed + round_, held_out=0.0, optimizer=optimizer
         )
-    print(f"DAgger: {len(frames)} env steps, {time.perf_counter() - start:.0f} s", flush=True)
+    print(f"DAgger: {len(advice)} env steps, {time.perf_counter() - start:.0f} s", flush=True)
     model.save(args.out)
     print(f"saved {args.out}")
 

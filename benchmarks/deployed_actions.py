@@ -158,12 +158,15 @@ def action_columns(actions: np.ndarray, controller_actions: np.ndarray) -> dict[
     return columns
 
 
-def critics_plurality(model: BDPI, batch: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+def critics_plurality(model: BDPI, batch: th.Tensor | dict[str, th.Tensor]) -> tuple[th.Tensor, th.Tensor]:
     """How many critics pick each action greedily (argmax of Q^A) in each state, (B, |A|), and
     the most common one, (B,). ``batch``: what the critics read of the states."""
     policy = model.policy
     with th.no_grad():
-        rows = th.arange(len(batch)).expand(policy.n_critics, -1)
+        n_states = (
+            len(next(iter(batch.values()))) if isinstance(batch, dict) else len(batch)
+        )  # a Dict: its entries' rows
+        rows = th.arange(n_states).expand(policy.n_critics, -1)
         greedy = policy.critic(policy.critic_features(batch, rows=rows)).argmax(dim=-1)  # (N_c, B)
     counts = th.nn.functional.one_hot(greedy, int(model.action_space.n)).sum(dim=0)
     return counts, counts.argmax(dim=1)

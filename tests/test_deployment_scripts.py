@@ -152,6 +152,38 @@ def test_imitations_see_the_frames_the_deployment_profile_stacks(tmp_path):
     assert result.returncode != 0 and "--frame-stack: must be an integer >= 1, got '0'" in result.stderr
 
 
+def test_imitations_of_the_wheel_aware_teacher_by_a_camera_that_reads_its_wheels(tmp_path):
+    """--teacher wheel-aware --wheel-speeds: the WheelAwareController drives and labels, the student
+    observes frames and wheel speeds (a Dict, MultiInputPolicy), and deploys on them."""
+    imitation = benchmark_module("imitation_ceiling")
+    frames, advice = imitation.advised_frames(60, 3, 0.0, 1, "wheel-aware", observe_wheel_speeds=True)
+    assert frames["image"].shape == (60, 48, 64, 3) and frames["wheel_speeds"].shape == (60, 2)
+    assert set(np.unique(advice)) == {0.0, 1.0}  # one action per state: the teacher is deterministic
+    # The teacher drives (no random actions): each observed wheel change is its labelled action's
+    deltas = {0: (0, 0), 1: (0.25, 0), 2: (0, 0.25), 3: (0.25, 0.25), 4: (-0.25, -0.25)}
+    expected = np.clip(frames["wheel_speeds"][:-1] + [deltas[a] for a in advice[:-1].argmax(axis=1)], -1, 1)
+    np.testing.assert_allclose(frames["wheel_speeds"][1:], expected, atol=1e-6)
+    out = tmp_path / "dagger_wheels.zip"
+    flags = ("--teacher", "wheel-aware", "--wheel-speeds", "--frame-stack", "2")
+    stdout = run("dagger.py", "--out", str(out), "--steps", "100", "--rounds", "2", "--epochs", "1", *flags)
+    assert "round 2/2: 100 labelled frames" in stdout and "DAgger: 100 env steps" in stdout
+    assert BDPI.load(out).observation_space["wheel_speeds"].shape == (4,)
+    csv_path = tmp_path / "deployed.csv"
+    run(
+        "deployed_actions.py",
+        f"dagger={out}",
+        "--poses",
+        "1",
+        "--steps",
+        "50",
+        "--no-baselines",
+        "--csv",
+        str(csv_path),
+    )
+    rows = list(csv.DictReader(csv_path.open()))
+    assert [row["env"] for row in rows] == ["EpuckCamera-v0 64x48 + wheel speeds, 2 frames stacked"]
+
+
 def benchmark_module(name: str):
     import importlib.util
 

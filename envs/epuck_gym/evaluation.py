@@ -68,36 +68,44 @@ def controller_states(
     seed: int = 0,
     random_share: float = 0.0,
     info_key: str = "proximity",
+    controller: Callable[[np.ndarray], np.ndarray] | None = None,
+    controller_key: str = "proximity",
     **env_kwargs: Any,
 ) -> tuple[np.ndarray | dict[str, np.ndarray], np.ndarray]:
-    """Observations and ``info[info_key]`` along episodes driven by the BraitenbergController.
+    """Observations and ``info[info_key]`` along episodes driven by a scripted controller.
 
-    Actions are sampled from the controller's probabilities, or uniformly with probability
-    ``random_share`` (so that the robot also meets walls head-on). Used for probe states and
-    imitation datasets: whatever observes the room, the controller's labels come from proximity.
-    ``info_key="proximity_and_wheels"`` also records the wheel speeds (the same states). Dict
-    observations (a camera with ``observe_wheel_speeds``) come back as a dict of arrays.
+    Actions are sampled from the controller's probabilities of ``info[controller_key]``, or
+    uniformly with probability ``random_share`` (so that the robot also meets walls head-on).
+    Used for probe states and imitation datasets: whatever observes the room, the controller's
+    labels come from ``info``. ``info_key="proximity_and_wheels"`` also records the wheel speeds
+    (the same states). Dict observations (a camera with ``observe_wheel_speeds``) come back as a
+    dict of arrays.
 
     :param env: an env id (made with ``env_kwargs``, closed afterwards) or an env, e.g. one
         wrapped to observe what a learner observes (its last frames)
+    :param controller: readings to action probabilities; default the BraitenbergController
+        (e.g. ``WheelAwareController()`` with ``controller_key="proximity_and_wheels"``)
     """
     from epuck_gym.controller import BraitenbergController
 
     owned = _check_env_kwargs(env, env_kwargs)
     environment = gym.make(env, **env_kwargs) if owned else env
-    controller = BraitenbergController()
+    controller = BraitenbergController() if controller is None else controller
     rng = np.random.default_rng(seed)
     n_actions = int(environment.action_space.n)
     observations, entries = [], []
     try:
         obs, info = environment.reset(seed=seed)
-        if info_key not in info:
-            raise KeyError(f"info_key={info_key!r} is not an info entry of {env}: it has {sorted(info)}")
+        for key, name in ((info_key, "info_key"), (controller_key, "controller_key")):
+            if key not in info:
+                raise KeyError(f"{name}={key!r} is not an info entry of {env}: it has {sorted(info)}")
         for _ in range(steps):
             observations.append(obs)
             entries.append(info[info_key])
-            random_action = rng.random() < random_share
-            action = int(rng.integers(n_actions)) if random_action else controller.predict(info["proximity"], rng)
+            if rng.random() < random_share:
+                action = int(rng.integers(n_actions))
+            else:  # sampled as BraitenbergController.predict samples
+                action = int((np.cumsum(controller(info[controller_key])) <= rng.random()).sum().clip(0, n_actions - 1))
             obs, _, terminated, truncated, info = environment.step(action)
             if terminated or truncated:
                 obs, info = environment.reset()

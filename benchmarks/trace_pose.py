@@ -35,6 +35,7 @@ import epuck_gym
 from epuck_gym import ACTION_NAMES
 
 SHORT_NAMES = ("stay", "left+", "right+", "both+", "both-")  # ACTION_NAMES, in columns
+FORWARD = ACTION_NAMES.index("accelerate both")
 
 
 @dataclass
@@ -49,7 +50,9 @@ class Trace:
 
     @property
     def penalty(self) -> np.ndarray:
-        return self.rewards < 0
+        """Steps within the penalty distance of a wall: -1 each, on top of the +1 of "accelerate
+        both" (so a forward step at a wall earns 0, not below 0)."""
+        return self.rewards - (self.actions == FORWARD) < 0
 
     def summary(self) -> dict[str, str | float]:
         steps = np.arange(len(self.actions))

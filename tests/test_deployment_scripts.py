@@ -403,16 +403,17 @@ def test_actor_averages_leave_the_run_alone_and_save_each_average(tmp_path):
 
 def test_trace_pose_summarises_a_deployed_episode(tmp_path):
     trace_pose = benchmark_module("trace_pose")
-    # Three steps: forward where the advice allows it, then braking twice against it, at a wall
-    pi = np.array([[0, 0, 0, 0.9, 0.1], [0, 0, 0, 0.5, 0.5], [0, 0, 0, 0.45, 0.55]])
-    advice = np.array([[0, 0, 0, 1, 0], [0, 0.3, 0, 0, 0.7], [0, 1, 0, 0, 0]], dtype=float)
-    votes = np.array([[0, 0, 0, 2, 0], [2, 0, 0, 0, 0], [0, 0, 0, 2, 0]])
-    trace = trace_pose.Trace(np.array([3, 4, 4]), np.array([1.0, -1.0, -1.0]), pi, advice, votes)
+    # Four steps: forward where the advice allows it, then braking twice against it at a wall,
+    # then forward at the wall (+1 - 1 = 0: a penalty step too)
+    pi = np.array([[0, 0, 0, 0.9, 0.1], [0, 0, 0, 0.5, 0.5], [0, 0, 0, 0.45, 0.55], [0, 0, 0, 0.6, 0.4]])
+    advice = np.array([[0, 0, 0, 1, 0], [0, 0.3, 0, 0, 0.7], [0, 1, 0, 0, 0], [0, 1, 0, 0, 0]], dtype=float)
+    votes = np.array([[0, 0, 0, 2, 0], [2, 0, 0, 0, 0], [0, 0, 0, 2, 0], [0, 0, 0, 2, 0]])
+    trace = trace_pose.Trace(np.array([3, 4, 4, 3]), np.array([1.0, -1.0, -1.0, 0.0]), pi, advice, votes)
     summary = trace.summary()
-    assert summary["return"] == -1.0 and summary["penalty steps"] == 2
-    assert summary["taken against the advice (its probability 0)"] == pytest.approx(1 / 3)
-    assert summary["median top-two gap of pi in penalty steps"] == pytest.approx(0.05)
-    assert summary["critics' votes"] == "stay 0.33, both+ 0.67"
+    assert summary["return"] == -1.0 and summary["penalty steps"] == 3
+    assert summary["taken against the advice (its probability 0)"] == pytest.approx(2 / 4)
+    assert summary["median top-two gap of pi in penalty steps"] == pytest.approx(0.1)  # 0, 0.1, 0.2
+    assert summary["critics' votes"] == "stay 0.25, both+ 0.75"
     # The script deploys a saved model on its own frames and prints that summary per pose
     env = gym.make("EpuckCamera-v0", camera_width=16, camera_height=12)
     BDPI("CnnPolicy", env, n_critics=2, seed=0).save(tmp_path / "camera.zip")

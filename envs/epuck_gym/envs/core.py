@@ -23,6 +23,8 @@ from epuck_gym.pybullet import PyBullet
 PHYSICS_TIMESTEP = 1.0 / 240.0
 CONTROL_SUBSTEPS = 12  # control period dt = 12 / 240 s = 0.05 s
 OBS_MODES = ("proximity", "camera")
+# A frame or readings; a Dict {"image", "wheel_speeds"} for a camera with observe_wheel_speeds
+Observation = np.ndarray | dict[str, np.ndarray]
 _TOPDOWN_HEIGHT = 10.0  # metres above the floor
 
 Pose = tuple[float, float, float]  # x, y (m), heading theta (rad), world frame
@@ -351,7 +353,7 @@ class EpuckEnv(gym.Env):
     # ------------------------------------------------------------------ gymnasium API
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[np.ndarray, dict[str, Any]]:
+    ) -> tuple[Observation, dict[str, Any]]:
         """Start an episode at rest. ``options={"pose": (x, y, theta)}`` picks the start pose."""
         super().reset(seed=seed)
         options = {} if options is None else dict(options)
@@ -370,7 +372,7 @@ class EpuckEnv(gym.Env):
             rows.fill(0.0)
         return self._observe()
 
-    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    def step(self, action: Any) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
         a = self._check_action(action)
         left, right = self.task.wheel_speeds(a, self._left, self._right)
         if left != self._left or right != self._right:  # motor targets persist in PyBullet
@@ -418,7 +420,7 @@ class EpuckEnv(gym.Env):
             raise ValueError(f"action must be an integer in 0..{self._n_actions - 1}, got {action!r}")
         return a
 
-    def _observe(self) -> tuple[np.ndarray, dict[str, Any]]:
+    def _observe(self) -> tuple[Observation, dict[str, Any]]:
         # The hot path of step(): few numpy calls on 8 numbers (each costs about a microsecond).
         x, y, theta = self.robot.pose()
         start, end = self.robot.ray_endpoints(x, y, theta)

@@ -72,7 +72,10 @@ EpuckCamera-v0:
   actor_lambda: 0.05
   # The Braitenberg controller, though epuck_gym:WheelAwareController (advisor_obs_key
   # 'proximity_and_wheels') drives better alone (296.9 on the fixed poses): as this profile's
-  # teacher its students scored 181.4 against 220.9 on the selection poses (seeds 1 and 12).
+  # teacher its students scored 181.4 against 220.9 on the selection poses (seeds 1 and 12). With
+  # a camera robot that also reads its wheel speeds (--env-kwargs observe_wheel_speeds:True,
+  # policy MultiInputPolicy: another robot) that teacher's students score 237.4 fixed / 229.2
+  # held-out over the 10 test seeds, 4 of 300 starts below 0 (this profile: 241.0 / 206.2, 18).
   advisor: 'epuck_gym:BraitenbergController'
   advisor_obs_key: 'proximity'
   acting_advice: True

@@ -10,10 +10,13 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
+
+if TYPE_CHECKING:
+    from epuck_gym.controller import BraitenbergController
 
 POSE_SEED = 1000  # first env seed of the fixed start poses; away from the seeds runs train on
 
@@ -68,7 +71,7 @@ def controller_states(
     seed: int = 0,
     random_share: float = 0.0,
     info_key: str = "proximity",
-    controller: Callable[[np.ndarray], np.ndarray] | None = None,
+    controller: BraitenbergController | None = None,
     controller_key: str = "proximity",
     **env_kwargs: Any,
 ) -> tuple[np.ndarray | dict[str, np.ndarray], np.ndarray]:
@@ -83,7 +86,7 @@ def controller_states(
 
     :param env: an env id (made with ``env_kwargs``, closed afterwards) or an env, e.g. one
         wrapped to observe what a learner observes (its last frames)
-    :param controller: readings to action probabilities; default the BraitenbergController
+    :param controller: the scripted controller that drives; default a BraitenbergController
         (e.g. ``WheelAwareController()`` with ``controller_key="proximity_and_wheels"``)
     """
     from epuck_gym.controller import BraitenbergController
@@ -104,8 +107,8 @@ def controller_states(
             entries.append(info[info_key])
             if rng.random() < random_share:
                 action = int(rng.integers(n_actions))
-            else:  # sampled as BraitenbergController.predict samples
-                action = int((np.cumsum(controller(info[controller_key])) <= rng.random()).sum().clip(0, n_actions - 1))
+            else:
+                action = controller.predict(info[controller_key], rng)
             obs, _, terminated, truncated, info = environment.step(action)
             if terminated or truncated:
                 obs, info = environment.reset()
